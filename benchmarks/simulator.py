@@ -3,7 +3,7 @@
 Prints detector-samples per second for each path and their ratio, the cost of a backward pass
 to the mask parameters, and simulated windows/s next to TCN training steps/s at batch 32.
 
-    .venv/bin/python benchmarks/simulator.py [--windows 4] [--ref-windows 1]
+    .venv/bin/python benchmarks/simulator.py [--windows 4] [--ref-windows 1] [--device cuda]
 """
 
 from __future__ import annotations
@@ -35,11 +35,18 @@ def windows(n: int, geometry: SensorGeometry, seed: int = 0) -> torch.Tensor:
     return torch.stack(out)
 
 
+def _sync() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
 def timed(fn, repeat: int = 1) -> float:
     fn()  # warm-up (caches, allocator)
+    _sync()
     t0 = time.perf_counter()
     for _ in range(repeat):
         fn()
+    _sync()
     return (time.perf_counter() - t0) / repeat
 
 
@@ -48,14 +55,16 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=8, help="windows for the fast path")
     ap.add_argument("--ref-windows", type=int, default=1, help="windows for the reference")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    ap.add_argument("--device", default="cpu", help="torch device for mask, poses and TCN")
     args = ap.parse_args()
+    dev = torch.device(args.device)
     torch.set_num_threads(args.threads)
     geo = SensorGeometry()
     tex = builtin_texture("gravel")
-    mask = Mask()
+    mask = Mask().to(dev)
     el = Electronics()
     opt = OpticsSettings()
-    pf = windows(args.windows, geo)
+    pf = windows(args.windows, geo).to(dev)
     pr = pf[: args.ref_windows]
 
     t_fast = timed(lambda: simulate(pf, tex, mask, geo, optics=opt, electronics=el))
@@ -86,9 +95,9 @@ def main() -> None:
     try:
         from codesign.tcn import TCN
 
-        net = TCN()
+        net = TCN().to(dev)
         optim = torch.optim.Adam(net.parameters(), 1e-4)
-        xb = torch.randn(32, 2, 1000)
+        xb = torch.randn(32, 2, 1000, device=dev)
 
         def tcn_step():
             optim.zero_grad()
@@ -106,7 +115,8 @@ def main() -> None:
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {torch.get_num_threads()} "
-        f"threads, torch {torch.__version__}"
+        f"threads, torch {torch.__version__}, device {dev}"
+        + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else "")
     )
     print(
         f"fast path      : {fast_sps:12.0f} detector-samples/s  "

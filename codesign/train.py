@@ -90,9 +90,10 @@ class CodesignModel(nn.Module):
     """Simulator (mask) + electronics + TCN: ``forward(source, flip, gen) -> speed, logvar``.
 
     ``source`` is either prepared views (the mask is applied, gradients reach it) or cached
-    optical signals (B, T, 4) of a fixed mask. The simulator, the mask and the electronics
-    noise stay on the CPU (``optics`` builds its mask tables there); only the TCN moves to
-    the training device, and the windows follow it.
+    optical signals (B, T, 4) of a fixed mask. The mask and the TCN live on the training
+    device; the prepared views are cached on the CPU and each batch moves to the mask's
+    device, where the simulator's mask part runs. The electronics noise is drawn from a CPU
+    generator, so a seed gives the same noise on any device.
     """
 
     def __init__(self, tcn: TCN, mask: Mask, cfg: Config):
@@ -105,6 +106,8 @@ class CodesignModel(nn.Module):
 
     def optical(self, source) -> torch.Tensor:
         if isinstance(source, PreparedViews):
+            if source.profiles.device != self.mask.device:
+                source = source.select(slice(None), device=self.mask.device)
             return signals_from_prepared(source, self.mask, self.optics)
         return source
 
@@ -465,7 +468,7 @@ def train(
     tcn = TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale)
     if ckpt is not None:
         tcn.load_state_dict(ckpt["model"])
-    model = CodesignModel(tcn.to(device), mask, cfg)
+    model = CodesignModel(tcn.to(device), mask.to(device), cfg)
     if d.world > 1:
         from torch.nn.parallel import DistributedDataParallel as DDP
 
@@ -653,4 +656,4 @@ def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") 
     mask.load_state_dict(ckpt["mask"])
     tcn = TCN(cfg.tcn)
     tcn.load_state_dict(ckpt["model"])
-    return CodesignModel(tcn.to(device), mask, cfg).eval()
+    return CodesignModel(tcn.to(device), mask.to(device), cfg).eval()

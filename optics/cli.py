@@ -64,9 +64,24 @@ def register(sub) -> None:
     p.add_argument("--path", choices=PATHS, default="fast")
     p.add_argument("--no-noise", action="store_true", help="switch off read/quantisation noise")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="torch device to simulate on (cpu, cuda, cuda:1, ...; the noise is the same)",
+    )
     p.add_argument("--out", type=Path, required=True, help="signals NPZ to write")
     p.add_argument("--plot", type=Path, help="PNG plot of the detectors and s_cos, s_sin")
     p.set_defaults(func=run_simulate)
+
+
+def _device(name: str) -> torch.device:
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"--device {name!r} is not a torch device ({e})") from e
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name!r} asked for, but CUDA is not available")
+    return dev
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -74,7 +89,8 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     geometry = calibrated_geometry(args.calibration, SensorGeometry(h_nom_m=args.h_nom))
     params = MaskParams.load(args.mask_params) if args.mask_params else FIXED_GABOR
-    mask = Mask(params, learnable=False)
+    device = _device(args.device)
+    mask = Mask(params, learnable=False).to(device)
     tex = resolve_texture(args.texture, args.texture_scale)
     ground = TileMosaic(tex) if isinstance(tex, list) else tex
     if args.trajectory:
@@ -88,7 +104,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     gen = torch.Generator().manual_seed(args.seed)
     with torch.no_grad():
         res = simulate(
-            traj,
+            torch.as_tensor(traj.poses, device=device),
             ground,
             mask,
             geometry,

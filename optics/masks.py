@@ -270,6 +270,11 @@ class Mask(nn.Module):
         return _from_raw(self.raw_alpha, ALPHA_BOUNDS)
 
     @property
+    def device(self) -> torch.device:
+        """Where the parameters live; the simulator computes there."""
+        return self.raw_xi0.device
+
+    @property
     def pixels(self) -> torch.Tensor | None:
         return None if self.raw_pixels is None else torch.sigmoid(self.raw_pixels)
 
@@ -322,22 +327,21 @@ class Mask(nn.Module):
         half = geometry.mask_side_m / 2
         if self.kind == "freeform":
             n = self.raw_pixels.shape[-1]
-            e = torch.linspace(-half, half, n + 1, dtype=torch.float64)
+            e = torch.linspace(-half, half, n + 1, dtype=torch.float64, device=self.device)
             return e.expand(4, n + 1).clone()
         if not geometry.gate_to_shared:
-            return torch.tensor([[-half, half]] * 4, dtype=torch.float64)
+            return torch.tensor([[-half, half]] * 4, dtype=torch.float64, device=self.device)
         gh = geometry.gate_half_width_m()
         oy = geometry.pattern_offset_m[:, 1]
-        return torch.tensor([[-half, o - gh, o + gh, half] for o in oy], dtype=torch.float64).clamp(
-            -half, half
-        )
+        e = [[-half, o - gh, o + gh, half] for o in oy]
+        return torch.tensor(e, dtype=torch.float64, device=self.device).clamp(-half, half)
 
     def band_profiles(self, x_local_m: torch.Tensor, geometry: SensorGeometry) -> torch.Tensor:
         """(4, R, N) transmittance of each band along x at mask-local x (m), 0 outside the film.
 
         ``x_local_m`` is (N,) or (4, N) (per-detector sample positions).
         """
-        x = x_local_m.to(torch.float64)
+        x = x_local_m.to(device=self.device, dtype=torch.float64)
         if x.ndim == 1:
             x = x.expand(4, -1)
         half = geometry.mask_side_m / 2
@@ -350,15 +354,16 @@ class Mask(nn.Module):
             px = self.pixels.flip(-2)  # image row 0 is +y; band 0 is -y
             vals = torch.stack([px[k][:, col[k]] for k in range(4)])  # (4, n, N)
             return (lo + span * vals) * inside[:, None, :]
-        off = torch.as_tensor(geometry.pattern_offset_m[:, 0], dtype=x.dtype)
+        off = torch.as_tensor(geometry.pattern_offset_m[:, 0], dtype=x.dtype, device=x.device)
         u = 2.0 * math.pi * (x - off[:, None]) / geometry.mask_side_m
         g = self.signed_patterns(u)  # (2, 4, N): pattern per detector's own u
         gc, gs = g[0], g[1]
-        sign = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=x.dtype)[:, None]
+        sign = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=x.dtype, device=x.device)[:, None]
         pair = torch.stack([gc[0], gc[1], gs[2], gs[3]])
         pattern = torch.clamp(sign * pair, min=0.0)
         if self.kind == "gabor_single_pair":
-            pattern = pattern * torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=x.dtype)[:, None]
+            keep = torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=x.dtype, device=x.device)
+            pattern = pattern * keep[:, None]
         t_in = lo + span * pattern
         if geometry.gate_to_shared:
             gh = geometry.gate_half_width_m()
@@ -386,7 +391,8 @@ class Mask(nn.Module):
             fine = self.image(geometry, resolution * supersample)
             return torch.nn.functional.avg_pool2d(fine[None], supersample)[0]
         w = geometry.mask_side_m
-        c = (torch.arange(resolution, dtype=torch.float64) + 0.5) * (w / resolution) - w / 2
+        c = torch.arange(resolution, dtype=torch.float64, device=self.device)
+        c = (c + 0.5) * (w / resolution) - w / 2
         prof = self.band_profiles(c, geometry)  # (4, R, n) along x
         edges = self.band_edges(geometry)  # (4, R+1)
         y = c.flip(0)  # row i -> y = w/2 - (i + 0.5) w / n

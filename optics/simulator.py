@@ -241,10 +241,13 @@ class SimulationResult:
 # -------------------------------------------------------------------------- geometry
 
 
-def _as_poses(poses) -> torch.Tensor:
+def _as_poses(poses, device: torch.device | None = None) -> torch.Tensor:
+    """(B, T, 5) float64 poses, checked, on ``device`` (default: where they are)."""
     if isinstance(poses, Trajectory):
-        poses = torch.as_tensor(poses.poses)
-    p = torch.as_tensor(poses)
+        poses = poses.poses
+    p = torch.as_tensor(poses, device=device)
+    if device is not None:
+        p = p.to(device)
     if p.ndim == 2:
         p = p[None]
     if p.ndim != 3 or p.shape[-1] != 5:
@@ -304,7 +307,8 @@ def _rasterise(
         imgs[i, 0] = grounds[i].raster(
             float(lo[i, 0]), float(lo[i, 1]), nx, ny, float(pitch_m[i]), float(band_limit_cpm[i])
         )
-    return _Raster(torch.from_numpy(imgs), lo[:, 0].clone(), lo[:, 1].clone(), pitch_m, nx, ny)
+    image = torch.from_numpy(imgs).to(centres.device)
+    return _Raster(image, lo[:, 0].clone(), lo[:, 1].clone(), pitch_m, nx, ny)
 
 
 def _sample_grid(
@@ -382,8 +386,9 @@ def _box_matrix(n_out: int, margin: int, width_px: torch.Tensor) -> torch.Tensor
     Weight of input pixel j for output pixel i = overlap of [j - 1/2, j + 1/2] with
     [i - w/2, i + w/2] (in output pixel units, input shifted by margin), divided by w.
     """
-    i = torch.arange(n_out, dtype=torch.float64)[:, None] + margin
-    j = torch.arange(n_out + 2 * margin, dtype=torch.float64)[None, :]
+    dev = width_px.device
+    i = torch.arange(n_out, dtype=torch.float64, device=dev)[:, None] + margin
+    j = torch.arange(n_out + 2 * margin, dtype=torch.float64, device=dev)[None, :]
     w = width_px.to(torch.float64).clamp_min(1e-9)[:, None, None]
     lo = torch.maximum(j - 0.5, i - w / 2)
     hi = torch.minimum(j + 0.5, i + w / 2)
@@ -399,10 +404,12 @@ def _reference(poses, grounds, mask, geometry, opt, illum) -> torch.Tensor:
     blur_px = geometry.photodiode_side_m * (1 - 1 / ((f + h) / f)) / px  # (B, T)
     margin = int(math.ceil(float(blur_px.max()) / 2)) + 1 if opt.blur else 0
     nm = n + 2 * margin
-    c = (torch.arange(nm, dtype=torch.float64) - margin + 0.5) * px - w_m / 2  # mask-local
+    dev = poses.device
+    c = torch.arange(nm, dtype=torch.float64, device=dev)
+    c = (c - margin + 0.5) * px - w_m / 2  # mask-local
     yy, xx = torch.meshgrid(c.flip(0), c, indexing="ij")  # row 0 at +y
     centres = sensor_origin_world(poses, geometry)
-    pdxy = torch.as_tensor(geometry.photodiode_xy_m)
+    pdxy = torch.as_tensor(geometry.photodiode_xy_m, device=dev)
     sw_min = (f + h.amin(dim=1)) / f  # per window
     sw_max = (f + h.amax(dim=1)) / f
     corner = float(np.abs(geometry.photodiode_xy_m[0]).max())
@@ -460,7 +467,7 @@ class _ProfileTable:
         half = geometry.mask_side_m / 2 + pad_m
         self.x0 = -half
         self.dx = 2 * half / (n - 1)
-        x = torch.linspace(-half, half, n, dtype=torch.float64)
+        x = torch.linspace(-half, half, n, dtype=torch.float64, device=mask.device)
         prof = mask.band_profiles(x, geometry)  # (4, R, n)
         self.prof = prof
         cum = torch.cumsum(0.5 * (prof[..., 1:] + prof[..., :-1]) * self.dx, dim=-1)
@@ -501,13 +508,13 @@ def _band_weights_y(y: torch.Tensor, edges: torch.Tensor, width: torch.Tensor | 
     return ((torch.minimum(yv + a / 2, e1) - torch.maximum(yv - a / 2, e0)) / a).clamp(0, 1)
 
 
-def _fast_grid(geometry: SensorGeometry, opt: OpticsSettings, s_min: float):
+def _fast_grid(geometry: SensorGeometry, opt: OpticsSettings, s_min: float, device=None):
     w_m, d = geometry.mask_side_m, geometry.pitch_m
     pitch = w_m / opt.fast_resolution
     blur_max = geometry.photodiode_side_m
     half = w_m / 2 + d / (2 * s_min) + blur_max + 2 * pitch
     nh = int(math.ceil(half / pitch))
-    g = (torch.arange(-nh, nh, dtype=torch.float64) + 0.5) * pitch
+    g = (torch.arange(-nh, nh, dtype=torch.float64, device=device) + 0.5) * pitch
     return g, pitch
 
 
@@ -525,6 +532,7 @@ class _SeparableWeight:
         self.vq = torch.as_tensor(vq)
 
     def _interp(self, table: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        table = table.to(x.device)  # (Q, 801): the cache stays on the CPU
         pos = ((x - self.x0) / self.dx).clamp(0, self.n - 1 - 1e-9)
         i0 = pos.floor().long()
         fr = pos - i0
@@ -556,7 +564,11 @@ def _separable_weight(geometry: SensorGeometry, opt: OpticsSettings, pitch: floa
     x = np.linspace(-half, half, 801)
     xx, yy = np.meshgrid(x, x, indexing="xy")  # rows: y, cols: x
     w = _detector_weight(
-        torch.as_tensor(xx), torch.as_tensor(yy), geometry.mask_distance_m, pitch * pitch, opt
+        torch.as_tensor(xx, device="cpu"),
+        torch.as_tensor(yy, device="cpu"),
+        geometry.mask_distance_m,
+        pitch * pitch,
+        opt,
     ).numpy()
     uu, sv, vt = np.linalg.svd(w)
     energy = np.cumsum(sv[::-1] ** 2)[::-1] / np.sum(sv**2)  # energy of terms q..end
@@ -599,7 +611,7 @@ class _HeightGrid:
             raise SettingsError(
                 f"height range too wide for one batch: {float(h.min())!r} to {float(h.max())!r} m"
             )
-        nodes_u = torch.arange(j0, j1 + 1, dtype=torch.float64) * du
+        nodes_u = torch.arange(j0, j1 + 1, dtype=torch.float64, device=h.device) * du
         idx = (pos.floor().long() - j0).clamp(0, j1 - j0 - 1)
         w = pos - (idx + j0)
         return _HeightGrid(1.0 / nodes_u - f, idx, w)
@@ -695,7 +707,8 @@ def _shift_and_blur(geometry: SensorGeometry, heights: torch.Tensor, blur: bool)
     """Per height node: mask-local offset -p_k / s (K, 4, 2) and blur width (K,) or None."""
     f = geometry.mask_distance_m
     inv = f / (f + heights)  # 1 / s
-    off = -torch.as_tensor(geometry.photodiode_xy_m)[None] * inv[:, None, None]
+    pd = torch.as_tensor(geometry.photodiode_xy_m, device=heights.device)
+    off = -pd[None] * inv[:, None, None]
     width = geometry.photodiode_side_m * heights / (f + heights) if blur else None
     return off, width
 
@@ -713,8 +726,8 @@ def prepare(
     The result depends on the mask only through its band layout (``mask.band_edges``), so it
     can be reused for any parameter values of the same mask kind: cache it across epochs.
     """
-    poses = _as_poses(poses)
-    geometry.check_height(poses[..., 4].numpy())
+    poses = _as_poses(poses, mask.device)
+    geometry.check_height(poses[..., 4].cpu().numpy())
     bsz, t_len, _ = poses.shape
     grounds = _grounds(ground, bsz)
     f = geometry.mask_distance_m
@@ -722,7 +735,7 @@ def prepare(
     s_min = float((f + h.min()) / f)
     # the grid covers every height down to h_nom / 2, so batches share it (concat)
     s_grid = min(s_min, (f + 0.5 * geometry.h_nom_m) / f)
-    g, pitch = _fast_grid(geometry, optics, s_grid)
+    g, pitch = _fast_grid(geometry, optics, s_grid, poses.device)
     ng = g.numel()
     centres = sensor_origin_world(poses, geometry)
     ref_pitch = geometry.mask_side_m / optics.view_resolution
@@ -749,7 +762,8 @@ def prepare(
     u = factors.u(xl).float()  # (K, 4, Q, nx)
     q_count = v.shape[2]
     cyq = (v[:, :, None] * beta[:, :, :, None]).reshape(-1, 4 * r_count * q_count, ng).float()
-    profiles = torch.empty(bsz, t_len, 4, r_count, ng, dtype=getattr(torch, optics.precision))
+    dtype = getattr(torch, optics.precision)
+    profiles = torch.empty(bsz, t_len, 4, r_count, ng, dtype=dtype, device=poses.device)
     gy_col, gx_row = g[:, None], g[None, :]  # grid: rows along y (ascending), cols along x
     with torch.no_grad():
         for t0 in range(0, t_len, optics.time_chunk):
@@ -787,6 +801,11 @@ def signals_from_prepared(
     matrix product, and interpolated in h.
     """
     geometry = prepared.geometry
+    if prepared.profiles.device != mask.device:
+        raise SettingsError(
+            f"prepared views are on {prepared.profiles.device}, the mask on {mask.device}: "
+            "move one of them (PreparedViews.select(..., device=) or mask.to(device))"
+        )
     if mask.band_edges(geometry).shape[1] - 1 != prepared.band_count:
         raise SettingsError(
             f"prepared views have {prepared.band_count} bands, mask {mask.kind!r} has "
@@ -794,7 +813,7 @@ def signals_from_prepared(
         )
     pad = geometry.photodiode_side_m + geometry.pitch_m
     table = _ProfileTable(mask, geometry, optics.profile_samples, pad)
-    hg = _HeightGrid.build(prepared.h_m.to(torch.float64).cpu(), geometry)
+    hg = _HeightGrid.build(prepared.h_m.to(torch.float64), geometry)
     off, width = _shift_and_blur(geometry, hg.h, prepared.blur)
     xl = prepared.grid_x[None, None, :] + off[:, :, 0, None]  # (K, 4, Nx)
     mt = table.blurred(xl, width)  # (K, 4, R, Nx), carries the gradient
@@ -814,6 +833,13 @@ def signals_from_prepared(
 # ---------------------------------------------------------------------- electronics
 
 
+def _noise(draw, like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """Noise shaped like ``like``, drawn where the generator lives (a CPU generator gives the
+    same noise whatever device the signals are on), then moved to the signals."""
+    dev = generator.device if generator is not None else like.device
+    return draw(like.shape, generator=generator, dtype=like.dtype, device=dev).to(like.device)
+
+
 def apply_electronics(
     optical: torch.Tensor, el: Electronics, generator: torch.Generator | None = None
 ) -> torch.Tensor:
@@ -822,13 +848,10 @@ def apply_electronics(
     if not el.enabled:
         return v
     if el.read_noise and el.read_noise_v > 0:
-        v = v + el.read_noise_v * torch.randn(
-            v.shape, generator=generator, dtype=v.dtype, device=v.device
-        )
+        v = v + el.read_noise_v * _noise(torch.randn, v, generator)
     if el.quantisation:
         # uniform quantisation noise of one LSB (differentiable stand-in for rounding)
-        u = torch.rand(v.shape, generator=generator, dtype=v.dtype, device=v.device) - 0.5
-        v = v + el.lsb_v * u
+        v = v + el.lsb_v * (_noise(torch.rand, v, generator) - 0.5)
     if el.saturation:
         fs = el.full_scale_v
         v = torch.where(v > fs, fs + el.leaky_slope * (v - fs), v)
@@ -866,7 +889,7 @@ def simulate(
     geometry = geometry or SensorGeometry()
     if path not in PATHS:
         raise SettingsError(f"path must be one of {PATHS}, got {path!r}")
-    p = _as_poses(poses)
+    p = _as_poses(poses, mask.device)
     if path == "reference":
         grounds = _grounds(ground, p.shape[0])
         optical = _reference(p, grounds, mask, geometry, optics, illumination)
@@ -897,7 +920,7 @@ def uniform_ground_signal(
     """(4,) optical signal for a uniform ground: albedo * sum_u D Omega M (blur-invariant)."""
     w = geometry.mask_side_m
     px = w / n
-    c = (torch.arange(n, dtype=torch.float64) + 0.5) * px - w / 2
+    c = (torch.arange(n, dtype=torch.float64, device=mask.device) + 0.5) * px - w / 2
     yy, xx = torch.meshgrid(c.flip(0), c, indexing="ij")
     dw = _detector_weight(xx, yy, geometry.mask_distance_m, px * px, optics)
     return albedo * torch.einsum("kij,ij->k", mask.image(geometry, n), dw)

@@ -1,4 +1,5 @@
 import numpy as np
+import torch
 
 from codesign.cli import main
 
@@ -59,4 +60,10 @@ def test_simulate_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["simulate", "--trajectory", str(bad), "--out", str(tmp_path / "o.npz")]) == 2
     assert "missing column" in capsys.readouterr().err
     assert main(["simulate", "--texture", "marble", "--out", str(tmp_path / "o.npz")]) == 2
+    assert not (tmp_path / "o.npz").exists()
+    assert main(["simulate", "--device", "tpu9", "--out", str(tmp_path / "o.npz")]) == 2
+    assert "'tpu9' is not a torch device" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main(["simulate", "--device", "cuda", "--out", str(tmp_path / "o.npz")]) == 2
+        assert "CUDA is not available" in capsys.readouterr().err
     assert not (tmp_path / "o.npz").exists()
