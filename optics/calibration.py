@@ -28,11 +28,18 @@ Layout (SI units everywhere; see docs/calibration.md)::
     led_xy_m = [0.06, 0.0]
     led_height_above_mask_m = -0.0386
     led_exponent = 1.0
+    led_tilt_rad = 1.047                 # axis from straight down, towards led_azimuth_rad
+    led_azimuth_rad = 3.1416
+    led_size_m = 0.003                   # emitting square (0: a point)
+    shadow_half_side_m = 0.0             # daylight: the housing box that shades the sky
+    crosstalk = 1.0                      # OpticsSettings.crosstalk under this light's housing
 
-    [crosstalk]                          # optional: measured, not modelled by optics.simulator
-    scale = 1.0                          # fitted visibility factor of the geometric term
+    [crosstalk]                          # optional
+    scale = 1.0                          # fitted weight of the geometric term, all lights
     scale_stderr = 0.01
-    fraction = [0.17, 0.15, 0.16, 0.17]  # of each detector's light, through neighbours' films
+    fraction = [0.17, 0.15, 0.16, 0.17]  # rendered share of each detector's light, neighbours
+    shield_half_side_m = 0.045           # the shield the term was fitted with
+    shield_depth_m = 0.045
 
     [metrics]                            # optional, informational numbers (any names)
     rel_rms_after_led = 0.012
@@ -45,7 +52,7 @@ the relative illumination, so the simulator's gain is
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import tomllib
@@ -96,8 +103,12 @@ class LightCalibration:
     Attributes:
         reference_irradiance_w_m2: ground irradiance that relative illumination 1 means, W/m^2.
         volts_per_w_m2: front-end gain, volts per W/m^2 of photodiode irradiance.
-        ambient, led_irradiance, led_xy_m, led_height_above_mask_m, led_exponent: the
-            :class:`~optics.simulator.Illumination` fields (relative units, metres).
+        ambient, led_irradiance, led_xy_m, led_height_above_mask_m, led_exponent,
+            led_tilt_rad, led_azimuth_rad, led_size_m, shadow_half_side_m, shadow_depth_m,
+            shadow_top_m: the :class:`~optics.simulator.Illumination` fields (relative units,
+            metres, radians).
+        crosstalk: :attr:`~optics.simulator.OpticsSettings.crosstalk` under this light's
+            housing (0: baffles, or not modelled), in [0, 2].
         stderr: standard errors of fitted fields (field name -> value), may be empty.
     """
 
@@ -108,12 +119,20 @@ class LightCalibration:
     led_xy_m: tuple[float, float] = (0.0, 0.0)
     led_height_above_mask_m: float = 0.02
     led_exponent: float = 1.0
+    led_tilt_rad: float = 0.0
+    led_azimuth_rad: float = 0.0
+    led_size_m: float = 0.0
+    shadow_half_side_m: float = 0.0
+    shadow_depth_m: float = 0.045
+    shadow_top_m: float = 0.5e-3
+    crosstalk: float = 0.0
     stderr: dict = field(default_factory=dict)
 
     def __post_init__(self):
         w = "LightCalibration"
         _num(w, "reference_irradiance_w_m2", self.reference_irradiance_w_m2, 0, 1e6, lo_open=True)
         _num(w, "volts_per_w_m2", self.volts_per_w_m2, 0, 1e6, lo_open=True)
+        _num(w, "crosstalk", self.crosstalk, 0, 2)
         try:
             self.illumination()
         except ValueError as e:
@@ -125,24 +144,13 @@ class LightCalibration:
         return self.volts_per_w_m2 * self.reference_irradiance_w_m2 / math.pi
 
     def illumination(self) -> Illumination:
-        return Illumination(
-            ambient=self.ambient,
-            led_irradiance=self.led_irradiance,
-            led_xy_m=tuple(self.led_xy_m),
-            led_height_above_mask_m=self.led_height_above_mask_m,
-            led_exponent=self.led_exponent,
-        )
+        kw = {k: getattr(self, k) for k in ILLUMINATION_KEYS}
+        kw["led_xy_m"] = tuple(self.led_xy_m)
+        return Illumination(**kw)
 
 
-_LIGHT_KEYS = {
-    "reference_irradiance_w_m2",
-    "volts_per_w_m2",
-    "ambient",
-    "led_irradiance",
-    "led_xy_m",
-    "led_height_above_mask_m",
-    "led_exponent",
-}
+ILLUMINATION_KEYS = tuple(f.name for f in fields(Illumination))
+_LIGHT_KEYS = {"reference_irradiance_w_m2", "volts_per_w_m2", "crosstalk", *ILLUMINATION_KEYS}
 _STDERR_OK = {
     "reference_irradiance_w_m2",
     "led_xy_m",
@@ -161,8 +169,11 @@ class Calibration:
         photodiode_side_m: effective photodiode side (sets the blur), m, in (1e-6, 5e-3].
         lights: light name -> :class:`LightCalibration`.
         h_nom_m: nominal height of the geometry the fit was made for, m.
-        crosstalk_scale, crosstalk_fraction: optional crosstalk findings (not used by
-            :func:`apply_calibration`; the simulator has no crosstalk term).
+        crosstalk_scale, crosstalk_fraction: the fitted crosstalk weight (all lights
+            together) and the rendered share of each detector's light through neighbours'
+            films (findings; each light's own ``crosstalk`` is what is applied).
+        shield_half_side_m, shield_depth_m: the light shield the crosstalk was fitted with
+            (:class:`~optics.simulator.OpticsSettings` fields), or None (its defaults).
         stderr: standard errors of the [optics] fields. metrics: informational numbers.
         source: free text (how it was made).
     """
@@ -173,6 +184,8 @@ class Calibration:
     h_nom_m: float = 0.06
     crosstalk_scale: float | None = None
     crosstalk_fraction: tuple[float, ...] | None = None
+    shield_half_side_m: float | None = None
+    shield_depth_m: float | None = None
     stderr: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     source: str = ""
@@ -190,6 +203,10 @@ class Calibration:
                 raise CalibrationError(f"light {name!r} must be a LightCalibration")
         if self.crosstalk_scale is not None:
             _num(w, "crosstalk.scale", self.crosstalk_scale, 0, 5)
+        if self.shield_half_side_m is not None:
+            _num(w, "crosstalk.shield_half_side_m", self.shield_half_side_m, 0, 1, lo_open=True)
+        if self.shield_depth_m is not None:
+            _num(w, "crosstalk.shield_depth_m", self.shield_depth_m, 0, 1)
         if self.crosstalk_fraction is not None:
             fr = tuple(self.crosstalk_fraction)
             if len(fr) != 4:
@@ -222,17 +239,27 @@ class Calibration:
             t = {
                 "reference_irradiance_w_m2": lc.reference_irradiance_w_m2,
                 "volts_per_w_m2": lc.volts_per_w_m2,
-                "ambient": lc.ambient,
-                "led_irradiance": lc.led_irradiance,
-                "led_xy_m": list(lc.led_xy_m),
-                "led_height_above_mask_m": lc.led_height_above_mask_m,
-                "led_exponent": lc.led_exponent,
+                "crosstalk": lc.crosstalk,
             }
+            for k in ILLUMINATION_KEYS:
+                v = getattr(lc, k)
+                t[k] = [float(x) for x in v] if k == "led_xy_m" else float(v)
             for k, v in lc.stderr.items():
                 t[f"{k}_stderr"] = list(v) if isinstance(v, tuple | list) else v
             d["lights"][name] = t
-        if self.crosstalk_scale is not None or self.crosstalk_fraction is not None:
+        if any(
+            v is not None
+            for v in (
+                self.crosstalk_scale,
+                self.crosstalk_fraction,
+                self.shield_half_side_m,
+                self.shield_depth_m,
+            )
+        ):
             ct = {}
+            for k in ("shield_half_side_m", "shield_depth_m"):
+                if getattr(self, k) is not None:
+                    ct[k] = float(getattr(self, k))
             if self.crosstalk_scale is not None:
                 ct["scale"] = self.crosstalk_scale
                 if "crosstalk_scale" in self.stderr:
@@ -294,6 +321,15 @@ class Calibration:
                     v = _num(where, k, v, 0, 50)
                 elif k in ("ambient", "led_irradiance"):
                     v = _num(where, k, v, 0, 1e6)
+                elif k == "led_tilt_rad":
+                    v = _num(where, k, v, 0, math.pi / 2, unit_hint="radians")
+                elif k == "led_azimuth_rad":
+                    v = _num(where, k, v, -2 * math.pi, 2 * math.pi, unit_hint="radians")
+                elif k in ("led_size_m", "shadow_half_side_m", "shadow_depth_m", "shadow_top_m"):
+                    hint = "metres expected: a value this large looks like millimetres"
+                    v = _num(where, k, v, 0, 0.05 if k == "led_size_m" else 1, unit_hint=hint)
+                elif k == "crosstalk":
+                    v = _num(where, k, v, 0, 2)
                 else:
                     v = _num(where, k, v, 0, 1e6, lo_open=True)
                 kw[k] = v
@@ -310,7 +346,11 @@ class Calibration:
             except CalibrationError as e:
                 raise CalibrationError(f"{where}: {e}") from e
         ct = data.get("crosstalk", {})
-        _check_keys(f"{source} [crosstalk]", ct, {"scale", "scale_stderr", "fraction"})
+        _check_keys(
+            f"{source} [crosstalk]",
+            ct,
+            {"scale", "scale_stderr", "fraction", "shield_half_side_m", "shield_depth_m"},
+        )
         met = data.get("metrics", {})
         if not isinstance(met, dict):
             raise CalibrationError(f"{source}: [metrics] must be a table")
@@ -328,6 +368,8 @@ class Calibration:
                 h_nom_m=head.get("h_nom_m", 0.06),
                 crosstalk_scale=ct.get("scale"),
                 crosstalk_fraction=ct.get("fraction"),
+                shield_half_side_m=ct.get("shield_half_side_m"),
+                shield_depth_m=ct.get("shield_depth_m"),
                 stderr=stderr,
                 metrics={k: float(v) for k, v in met.items()},
                 source=str(head.get("source", "")),
@@ -365,7 +407,8 @@ def apply_calibration(
 ) -> tuple[OpticsSettings, Electronics, Illumination]:
     """(OpticsSettings, Electronics, Illumination) for ``light`` from a calibration.
 
-    The directional exponent replaces ``optics.directional_exponent``; the light's gain
+    The directional exponent replaces ``optics.directional_exponent`` and the light's
+    crosstalk weight (with the calibration's shield) ``optics.crosstalk``; the light's gain
     (``volts_per_w_m2 * E_ref / pi``) replaces ``electronics.gain_v``; the illumination is the
     light's fitted one. Everything else is kept. ``None`` returns the inputs and the default
     :class:`Illumination` (the documented defaults). The effective photodiode side (blur) is a
@@ -382,7 +425,17 @@ def apply_calibration(
             f"calibration has no light {light!r}; it has {sorted(calibration.lights)}"
         )
     lc = calibration.lights[light]
-    opt = replace(optics, directional_exponent=calibration.directional_exponent)
+    shield = {
+        k: getattr(calibration, k)
+        for k in ("shield_half_side_m", "shield_depth_m")
+        if getattr(calibration, k) is not None
+    }
+    opt = replace(
+        optics,
+        directional_exponent=calibration.directional_exponent,
+        crosstalk=lc.crosstalk,
+        **shield,
+    )
     el = replace(electronics, gain_v=lc.gain_v)
     return opt, el, lc.illumination()
 

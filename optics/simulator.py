@@ -91,6 +91,17 @@ class OpticsSettings:
         precision: ``float32`` (default: half the memory of cached views, ~1e-6 relative
             error of each detector signal) or ``float64`` (for finite-difference checks) for
             the fast path's column profiles and their contraction with the mask.
+        crosstalk: weight of the light that reaches photodiode k through a *neighbour's*
+            film j (the plate has no baffles), in [0, 2]: 0 leaves it out (the idealised
+            sensor, default), 1 is the geometric value, a calibration fits it. The ray from
+            q_k through mask point m carries [b * M_j](m - q_j) D Omega(m - q_k) times the
+            shield visibility below; about 17 % of a detector's light under daylight.
+        shield_half_side_m: inner half side of the light shield (a square tube around the
+            array from the photodiode plane down), m, > 0 (scenes' default housing: 0.045).
+        shield_depth_m: depth of the shield's rim below the photodiode plane, m, >= 0. A ray
+            from a photodiode arrives only if it is still inside the tube at the rim (the
+            edge blurred by the photodiode area); a depth <= f cuts nothing. Used with
+            ``crosstalk`` > 0, for the own film's rays too.
     """
 
     directional_exponent: float = 1.0
@@ -102,6 +113,9 @@ class OpticsSettings:
     profile_samples: int = 2048
     time_chunk: int = 200
     precision: str = "float32"
+    crosstalk: float = 0.0
+    shield_half_side_m: float = 0.045
+    shield_depth_m: float = 0.045
 
     def __post_init__(self):
         n = type(self).__name__
@@ -114,6 +128,9 @@ class OpticsSettings:
         _check(n, "fast_resolution", self.fast_resolution, 8, 512, integer=True)
         _check(n, "profile_samples", self.profile_samples, 256, 65536, integer=True)
         _check(n, "time_chunk", self.time_chunk, 1, 100000, integer=True)
+        _check(n, "crosstalk", self.crosstalk, 0, 2)
+        _check(n, "shield_half_side_m", self.shield_half_side_m, 0, 1, lo_open=True)
+        _check(n, "shield_depth_m", self.shield_depth_m, 0, 1)
 
 
 @dataclass(frozen=True)
@@ -159,17 +176,36 @@ class Electronics:
 class Illumination:
     """Relative irradiance of the ground (1 = the reference light level).
 
-    E(g) = ambient + led_irradiance * (z0/z)^2 * (z/r)^(m+3) * (r0... ) -- precisely, for an LED
-    of radiant intensity I(beta) = I0 cos^m(beta) pointing down from height z above the
-    ground at sensor-frame (x_L, y_L): E = I0 z^(m+1) / r^(m+3), with I0 chosen so that the
-    irradiance directly below the LED at h_nom equals ``led_irradiance``.
+    E(g) = ambient * V(g) + E_LED(g), at ground points g in the sensor frame with the mask
+    plane h above the ground:
+
+    * V is 1, or with ``shadow_half_side_m`` > 0 the fraction of a uniform sky that the
+      housing leaves visible: the box from ``shadow_top_m`` above the photodiode plane down
+      to the shield rim ``shadow_depth_m`` below it, of half side ``shadow_half_side_m``
+      (Lambert's contour formula over the faces that face the point; under the array the
+      sky is about a fifth of the open sky);
+    * the LED is a square emitter of side ``led_size_m`` (0: a point) centred at
+      (``led_xy_m``, ``led_height_above_mask_m``), its axis tilted ``led_tilt_rad`` from
+      straight down towards azimuth ``led_azimuth_rad``, radiant intensity
+      I0 cos^m(angle to the axis): E = I0 cos^m(beta) cos(theta_g) / r^2 (theta_g the
+      incidence at the ground), averaged over 3 x 3 sub-squares of the face. I0 is fixed by
+      ``led_irradiance`` = I0 / z0^2, z0 the LED's height above the ground at h_nom (for an
+      untilted LED: the irradiance directly below it at h_nom).
 
     Attributes:
         ambient: uniform (daylight) irradiance, >= 0.
-        led_irradiance: LED irradiance directly below it at h_nom, >= 0 (0: LED off).
-        led_xy_m: LED position in the sensor frame, m.
-        led_height_above_mask_m: LED height above the mask plane, m (> -h).
-        led_exponent: m of the LED's cos^m emission lobe, in [0, 50] (1: Lambertian).
+        led_irradiance: I0 / z0^2, >= 0 (0: LED off).
+        led_xy_m: LED centre in the sensor frame, m.
+        led_height_above_mask_m: LED centre above the mask plane, m, in [-1, 10] (negative:
+            below it, as on the robot).
+        led_exponent: m of the cos^m emission lobe, in [0, 50] (1: Lambertian).
+        led_tilt_rad: axis angle from straight down, in [0, pi/2].
+        led_azimuth_rad: sensor-frame direction the axis leans towards (0: +x), finite.
+        led_size_m: side of the emitting square, m, in [0, 0.05].
+        shadow_half_side_m: half side of the housing box shading the ambient light, m, in
+            [0, 1] (0: no shadow).
+        shadow_depth_m: its bottom (the shield rim) below the photodiode plane, m, >= 0.
+        shadow_top_m: its top above the photodiode plane, m, >= 0.
     """
 
     ambient: float = 1.0
@@ -177,6 +213,12 @@ class Illumination:
     led_xy_m: tuple[float, float] = (0.0, 0.0)
     led_height_above_mask_m: float = 0.02
     led_exponent: float = 1.0
+    led_tilt_rad: float = 0.0
+    led_azimuth_rad: float = 0.0
+    led_size_m: float = 0.0
+    shadow_half_side_m: float = 0.0
+    shadow_depth_m: float = 0.045
+    shadow_top_m: float = 0.5e-3
 
     def __post_init__(self):
         n = type(self).__name__
@@ -184,6 +226,12 @@ class Illumination:
         _check(n, "led_irradiance", self.led_irradiance, 0, None)
         _check(n, "led_exponent", self.led_exponent, 0, 50)
         _check(n, "led_height_above_mask_m", self.led_height_above_mask_m, -1, 10)
+        _check(n, "led_tilt_rad", self.led_tilt_rad, 0, math.pi / 2)
+        _check(n, "led_azimuth_rad", self.led_azimuth_rad, -100, 100)
+        _check(n, "led_size_m", self.led_size_m, 0, 0.05)
+        _check(n, "shadow_half_side_m", self.shadow_half_side_m, 0, 1)
+        _check(n, "shadow_depth_m", self.shadow_depth_m, 0, 1)
+        _check(n, "shadow_top_m", self.shadow_top_m, 0, 1)
         if len(self.led_xy_m) != 2:
             raise SettingsError(f"Illumination.led_xy_m must be (x, y), got {self.led_xy_m!r}")
         if self.ambient == 0 and self.led_irradiance == 0:
@@ -191,20 +239,113 @@ class Illumination:
 
     @property
     def uniform(self) -> bool:
-        return self.led_irradiance == 0.0
+        return self.led_irradiance == 0.0 and self.shadow_half_side_m == 0.0
+
+    def led_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, 3) emitting points relative to (led_xy, mask plane), m, and the (3,) axis.
+
+        The face's in-plane axes are axis x z and axis x (axis x z) (the scenes' LED frame).
+        """
+        st, ct = math.sin(self.led_tilt_rad), math.cos(self.led_tilt_rad)
+        axis = np.array(
+            [st * math.cos(self.led_azimuth_rad), st * math.sin(self.led_azimuth_rad), -ct]
+        )
+        c = np.array([self.led_xy_m[0], self.led_xy_m[1], self.led_height_above_mask_m])
+        if self.led_size_m == 0:
+            return c[None], axis
+        ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        e1 = np.cross(axis, ref)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(axis, e1)
+        half = 0.5 * self.led_size_m
+        # midpoints of 3 x 3 sub-squares
+        pts = [c + half * (a * e1 + b * e2) for a in (-2 / 3, 0, 2 / 3) for b in (-2 / 3, 0, 2 / 3)]
+        return np.array(pts), axis
+
+    def led_field(self, gx, gy, h, h_nom: float) -> torch.Tensor:
+        """The LED's relative irradiance at sensor-frame ground points (mask plane h up)."""
+        pts, axis = self.led_points()
+        m = self.led_exponent
+        z0 = h_nom + self.led_height_above_mask_m
+        out = torch.zeros_like(gx)
+        for px, py, pz in pts:
+            vx, vy, vz = px - gx, py - gy, h + pz  # ground point -> emitter
+            r2 = vx * vx + vy * vy + vz * vz
+            r = torch.sqrt(r2)
+            cos_g = (vz / r).clamp_min(0.0)
+            cos_l = (-(axis[0] * vx + axis[1] * vy + axis[2] * vz) / r).clamp_min(0.0)
+            lobe = cos_l**m if m != 1 else cos_l
+            out = out + lobe * cos_g / r2
+        return self.led_irradiance * z0 * z0 * out / len(pts)
+
+    def sky_fraction(self, gx, gy, h, mask_distance_m: float) -> torch.Tensor:
+        """V: fraction of a uniform sky reaching ground points past the housing box."""
+        if self.shadow_half_side_m == 0:
+            return torch.ones_like(gx)
+        return sky_view_fraction(
+            gx,
+            gy,
+            h + mask_distance_m - self.shadow_depth_m,
+            h + mask_distance_m + self.shadow_top_m,
+            self.shadow_half_side_m,
+        )
 
     def relative_irradiance(
-        self, gx: torch.Tensor, gy: torch.Tensor, h: torch.Tensor, h_nom: float
+        self, gx: torch.Tensor, gy: torch.Tensor, h: torch.Tensor, geometry: SensorGeometry
     ) -> torch.Tensor:
         """Ground irradiance at sensor-frame ground points (gx, gy) with the mask plane at h."""
-        if self.uniform:
-            return torch.full_like(gx, self.ambient)
-        m = self.led_exponent
-        z = h + self.led_height_above_mask_m
-        z0 = h_nom + self.led_height_above_mask_m
-        r2 = (gx - self.led_xy_m[0]) ** 2 + (gy - self.led_xy_m[1]) ** 2 + z**2
-        led = self.led_irradiance * z0**2 * z ** (m + 1) / r2 ** ((m + 3) / 2)
-        return self.ambient + led
+        e = torch.full_like(gx, self.ambient)
+        if self.shadow_half_side_m > 0 and self.ambient > 0:
+            e = e * self.sky_fraction(gx, gy, h, geometry.mask_distance_m)
+        if self.led_irradiance > 0:
+            e = e + self.led_field(gx, gy, h, geometry.h_nom_m)
+        return e
+
+
+def _polygon_form_factor(px, py, verts) -> torch.Tensor:
+    """Form factor from upward ground elements at (px, py, 0) to polygons.
+
+    verts: list of (x, y, z) vertices, each coordinate a number or a tensor broadcastable
+    with px. Lambert: F = |sum_i gamma_i n . (r_i x r_{i+1}) / |r_i x r_{i+1}|| / (2 pi).
+    """
+    rs = []
+    for vx, vy, vz in verts:
+        rx, ry, rz = vx - px, vy - py, vz + torch.zeros_like(px)
+        nr = torch.sqrt(rx * rx + ry * ry + rz * rz)
+        rs.append((rx / nr, ry / nr, rz / nr))
+    tot = torch.zeros_like(px)
+    for i in range(len(rs)):
+        (ax, ay, az), (bx, by, bz) = rs[i], rs[(i + 1) % len(rs)]
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        cn = torch.sqrt(cx * cx + cy * cy + cz * cz)
+        ang = torch.atan2(cn, ax * bx + ay * by + az * bz)
+        tot = tot + torch.where(cn > 0, ang * cz / cn.clamp_min(1e-30), torch.zeros_like(cn))
+    return tot.abs() / (2 * math.pi)
+
+
+def sky_view_fraction(gx, gy, z_bottom, z_top, half_side: float) -> torch.Tensor:
+    """Fraction of a uniform sky's irradiance reaching ground points (gx, gy, 0) past an
+    opaque box |x|, |y| <= half_side, z_bottom <= z <= z_top (heights above the ground).
+
+    The box is convex, so the sky it hides is the form factor of its faces that face the
+    point: the bottom always, a side when the point is beyond that side's plane.
+    """
+    a = half_side
+    zb = z_bottom + torch.zeros_like(gx)
+    zt = z_top + torch.zeros_like(gx)
+    blocked = _polygon_form_factor(gx, gy, [(-a, -a, zb), (a, -a, zb), (a, a, zb), (-a, a, zb)])
+    sides = (
+        (gx > a, [(a, -a, zb), (a, a, zb), (a, a, zt), (a, -a, zt)]),
+        (gx < -a, [(-a, -a, zb), (-a, a, zb), (-a, a, zt), (-a, -a, zt)]),
+        (gy > a, [(-a, a, zb), (a, a, zb), (a, a, zt), (-a, a, zt)]),
+        (gy < -a, [(-a, -a, zb), (a, -a, zb), (a, -a, zt), (-a, -a, zt)]),
+    )
+    for sel, verts in sides:
+        if bool(sel.any()):
+            blocked = blocked + torch.where(
+                sel, _polygon_form_factor(gx, gy, verts), torch.zeros_like(gx)
+            )
+    return (1.0 - blocked).clamp(0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------ results
@@ -396,6 +537,12 @@ def _box_matrix(n_out: int, margin: int, width_px: torch.Tensor) -> torch.Tensor
 
 
 def _reference(poses, grounds, mask, geometry, opt, illum) -> torch.Tensor:
+    """The paper's recipe: per detector and time step an N x N view, box-blurred, times
+    D Omega M, summed. With crosstalk, every (photodiode k, film j) pair is a view of film j's
+    square from q_k; the shield's visibility V is then not to be blurred with the view (its
+    edge moves by ~0.1 a over the photodiode, the pattern by a h / (f + h)), so for those runs
+    the box blur is applied to the mask image instead (the same sum for V = 1):
+    sum (b * I) M = sum I (b * M)."""
     bsz, t_len, _ = poses.shape
     n = opt.view_resolution
     w_m, f = geometry.mask_side_m, geometry.mask_distance_m
@@ -413,11 +560,16 @@ def _reference(poses, grounds, mask, geometry, opt, illum) -> torch.Tensor:
     sw_min = (f + h.amin(dim=1)) / f  # per window
     sw_max = (f + h.amax(dim=1)) / f
     corner = float(np.abs(geometry.photodiode_xy_m[0]).max())
-    radius = math.sqrt(2) * (corner + nm * px / 2 * sw_max)
+    films = _films(opt)
+    reach = geometry.pitch_m * sw_max if films > 1 else 0.0  # neighbours' films
+    radius = math.sqrt(2) * (corner + reach + nm * px / 2 * sw_max)
     raster = _rasterise(grounds, centres, radius, 0.5 * px * sw_min, 0.5 / (px * sw_max))
     inner = slice(margin, margin + n)
-    dw = _detector_weight(xx[inner, inner], yy[inner, inner], f, px * px, opt)  # (n, n)
     m_img = mask.image(geometry, n, supersample=4)  # (4, n, n) pixel means, with grad
+    if films > 1:
+        m_pad = F.pad(m_img, (margin,) * 4)  # (4, nm, nm): the plate is opaque around films
+    # pairs (k, j): photodiode k through film j (j = k only without crosstalk); d = q_j - q_k
+    pairs = [(k, j) for k in range(4) for j in (range(4) if films > 1 else (k,))]
     out = []
     for t0 in range(0, t_len, opt.time_chunk):
         sl = slice(t0, min(t_len, t0 + opt.time_chunk))
@@ -425,35 +577,82 @@ def _reference(poses, grounds, mask, geometry, opt, illum) -> torch.Tensor:
         sc = ((f + p[..., 4]) / f)[..., None, None]  # (B, t, 1, 1)
         cy, sy = torch.cos(p[..., 3]), torch.sin(p[..., 3])
         o = centres[:, sl]
-        per_det = []
-        for k in range(4):
-            # world = o + R (p_k + s m): an affine map of the mask-local points m
-            ok = torch.stack(
-                [
-                    o[..., 0] + cy * pdxy[k, 0] - sy * pdxy[k, 1],
-                    o[..., 1] + sy * pdxy[k, 0] + cy * pdxy[k, 1],
-                ],
-                -1,
-            )
+        if opt.blur:
+            bw = blur_px[:, sl].reshape(-1)
+            kb = _box_matrix(n, margin, bw).reshape(bsz, -1, n, nm)
+            if films > 1:
+                kb_full = _box_matrix(nm, 0, bw).reshape(bsz, -1, nm, nm)
+        if films > 1:
+            vis_w = _visibility_blur(geometry, opt, px, p[..., 4, None, None])  # (B, t, 1, 1)
+        per_det = [0.0] * 4
+        for k, j in pairs:
+            # ground g = q_k + s (m - q_k), m = q_j + l: world = o + R (q_k + s (d + l))
+            d = pdxy[j] - pdxy[k]
+            ax = pdxy[k, 0] + sc[..., 0, 0] * d[0]
+            ay = pdxy[k, 1] + sc[..., 0, 0] * d[1]
+            ok = torch.stack([o[..., 0] + cy * ax - sy * ay, o[..., 1] + sy * ax + cy * ay], -1)
             view = _sample_grid(raster, c, c.flip(0), sc[..., 0, 0], p[..., 3], ok)
             view = view.to(torch.float64)
-            gx = pdxy[k, 0] + xx * sc  # ground, sensor frame (B, t, nm, nm)
-            gy = pdxy[k, 1] + yy * sc
+            lx, ly = d[0] + xx, d[1] + yy  # own-local m - q_k
             if not illum.uniform:
-                view = view * illum.relative_irradiance(
-                    gx, gy, p[..., 4, None, None], geometry.h_nom_m
-                )
+                gx = pdxy[k, 0] + lx * sc  # ground, sensor frame (B, t, nm, nm)
+                gy = pdxy[k, 1] + ly * sc
+                view = view * illum.relative_irradiance(gx, gy, p[..., 4, None, None], geometry)
             elif illum.ambient != 1.0:
                 view = view * illum.ambient
+            if films == 1:
+                dw = _detector_weight(lx[inner, inner], ly[inner, inner], f, px * px, opt)
+                if opt.blur:
+                    view = kb @ view @ kb.transpose(-1, -2)  # separable box blur, cropped
+                else:
+                    view = view[..., inner, inner] if margin else view
+                per_det[k] = per_det[k] + torch.einsum("btij,ij->bt", view * dw, m_img[j])
+                continue
+            mb = m_pad[j]
             if opt.blur:
-                kb = _box_matrix(n, margin, blur_px[:, sl].reshape(-1))
-                kb = kb.reshape(bsz, -1, n, nm)
-                view = kb @ view @ kb.transpose(-1, -2)  # separable box blur, cropped
-            else:
-                view = view[..., inner, inner] if margin else view
-            per_det.append(torch.einsum("btij,ij->bt", view * dw, m_img[k]))
+                mb = kb_full @ mb @ kb_full.transpose(-1, -2)  # (B, t, nm, nm)
+            w = _detector_weight(lx, ly, f, px * px, opt)
+            w = w * _shield_visibility(lx, float(pdxy[k, 0]), geometry, opt, vis_w)
+            w = w * _shield_visibility(ly, float(pdxy[k, 1]), geometry, opt, vis_w)
+            w = w * (1.0 if j == k else opt.crosstalk)
+            per_det[k] = per_det[k] + (view * mb * w).sum((-1, -2))
         out.append(torch.stack(per_det, dim=-1))
     return torch.cat(out, dim=1)
+
+
+def _films(opt: OpticsSettings) -> int:
+    """Films each photodiode sees: 1, or all 4 with crosstalk."""
+    return 4 if opt.crosstalk > 0 else 1
+
+
+def _visibility_blur(geometry: SensorGeometry, opt: OpticsSettings, pitch: float, h):
+    """Width (own-local mask-plane units) over which the shield's edge fades, at height h.
+
+    For the ray from photodiode point q + delta to ground point g = q + l s (s = (f + h) / f),
+    the rim crossing is q + (depth / f)(l + delta (f / depth - 1 / s)): the edge moves by
+    a |f / depth - 1 / s| over the photodiode (~0.1 a; the mask pattern moves by a (1 - 1/s)).
+    At least one sample pitch: the weights are then cell means of the edge.
+    """
+    f, depth, a = geometry.mask_distance_m, opt.shield_depth_m, geometry.photodiode_side_m
+    w = a * abs(f / depth - f / (f + h)) if (opt.blur and depth > f) else 0.0 * h
+    if isinstance(w, torch.Tensor):
+        return w.clamp_min(pitch)
+    return max(float(w), pitch)
+
+
+def _shield_visibility(
+    l_m: torch.Tensor, q_m: float, geometry: SensorGeometry, opt: OpticsSettings, width
+) -> torch.Tensor:
+    """One axis of the shield's visibility for rays from a photodiode at q (that axis),
+    through mask points q + l: inside the tube at the rim iff |q + l depth / f| < half side;
+    box-blurred by ``width`` (> 0, a number or a tensor broadcastable with l). Separable:
+    the 2-D visibility is the product of both axes."""
+    f, depth, half = geometry.mask_distance_m, opt.shield_depth_m, opt.shield_half_side_m
+    if depth <= f:
+        return torch.ones_like(l_m)
+    lo, hi = (-half - q_m) * f / depth, (half - q_m) * f / depth
+    up = torch.clamp(l_m + width / 2, max=hi) - torch.clamp(l_m - width / 2, min=lo)
+    return (up / width).clamp(0, 1)
 
 
 class _ProfileTable:
@@ -509,10 +708,16 @@ def _band_weights_y(y: torch.Tensor, edges: torch.Tensor, width: torch.Tensor | 
 
 
 def _fast_grid(geometry: SensorGeometry, opt: OpticsSettings, s_min: float, device=None):
-    w_m, d = geometry.mask_side_m, geometry.pitch_m
+    w_m, d, f = geometry.mask_side_m, geometry.pitch_m, geometry.mask_distance_m
     pitch = w_m / opt.fast_resolution
     blur_max = geometry.photodiode_side_m
-    half = w_m / 2 + d / (2 * s_min) + blur_max + 2 * pitch
+    reach = w_m / 2  # own-local |m - q_k| with weight
+    if _films(opt) > 1:
+        reach = d + w_m / 2  # the far edge of a neighbour's film
+        if opt.shield_depth_m > f:
+            vis = (opt.shield_half_side_m + d / 2) * f / opt.shield_depth_m
+            reach = max(w_m / 2, min(reach, vis + pitch + 0.1 * blur_max))
+    half = reach + d / (2 * s_min) + blur_max + 2 * pitch
     nh = int(math.ceil(half / pitch))
     g = (torch.arange(-nh, nh, dtype=torch.float64, device=device) + 0.5) * pitch
     return g, pitch
@@ -629,10 +834,13 @@ class PreparedViews:
     """The mask-independent part of the fast path for a batch of windows.
 
     Attributes:
-        profiles: (B, T, 4, R, Nx) column profiles P_{k,r}(x) (float32, no gradient).
+        profiles: (B, T, 4, F R, Nx) column profiles P_{k,(j,r)}(x) (no gradient): F = 1
+            (own film only) or 4 films j per photodiode k (crosstalk).
         h_m: (B, T) heights the profiles were made at, m.
         grid_x: (Nx,) normalised ground-grid columns (mask-plane units), m.
         t_s: (B, T) times. geometry, band_count, mask_kind, blur: what they were made for.
+        crosstalk: (weight, shield half side, shield depth) they were made with ((0, 0, 0):
+            none); the weight and the shield are in the profiles.
 
     Views of different batches of the same geometry, settings and mask kind can be
     concatenated (:meth:`concat`) and indexed (:meth:`select`), so a data set is prepared once.
@@ -646,6 +854,11 @@ class PreparedViews:
     band_count: int
     mask_kind: str
     blur: bool
+    crosstalk: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def films(self) -> int:
+        return 4 if self.crosstalk[0] > 0 else 1
 
     def __len__(self) -> int:
         return int(self.profiles.shape[0])
@@ -670,6 +883,7 @@ class PreparedViews:
             self.band_count,
             self.mask_kind,
             self.blur,
+            self.crosstalk,
         )
 
     @classmethod
@@ -683,6 +897,7 @@ class PreparedViews:
                 and v.band_count == v0.band_count
                 and v.mask_kind == v0.mask_kind
                 and v.blur == v0.blur
+                and v.crosstalk == v0.crosstalk
                 and v.grid_x.shape == v0.grid_x.shape
                 and torch.equal(v.grid_x, v0.grid_x)
             )
@@ -700,6 +915,7 @@ class PreparedViews:
             v0.band_count,
             v0.mask_kind,
             v0.blur,
+            v0.crosstalk,
         )
 
 
@@ -754,17 +970,54 @@ def prepare(
     factors = _separable_weight(geometry, optics, pitch)
     hg = _HeightGrid.build(h, geometry)
     off, width = _shift_and_blur(geometry, hg.h, optics.blur)
-    # Per height node: y-weights v_q(y) beta_r(y) (K, 4RQ, ny) and x-factors u_q(x) (K, 4, Q, nx)
-    yl = g[None, None, :] + off[:, :, 1, None]  # (K, 4, ny) mask-local y of the grid rows
+    films = _films(optics)
+    # Per height node: y-weights v_q(y) beta_{j,r}(y) (K, 4 F R Q, ny) and x-factors u_q(x)
+    # (K, 4, Q, nx); y, x are own-local (m - q_k), film j's bands sit at offset q_j - q_k.
+    yl = g[None, None, :] + off[:, :, 1, None]  # (K, 4, ny) own-local y of the grid rows
     xl = g[None, None, :] + off[:, :, 0, None]
-    beta = _band_weights_y(yl, edges, width)  # (K, 4, R, ny)
     v = factors.v(yl)  # (K, 4, Q, ny)
-    u = factors.u(xl).float()  # (K, 4, Q, nx)
+    u = factors.u(xl)  # (K, 4, Q, nx)
+    if films > 1:
+        dq = _film_offsets(geometry, g.device)  # (4, 4, 2): q_k - q_j
+        yf = yl[:, :, None, :] + dq[None, :, :, 1, None]  # (K, 4, 4, ny) film-j-local y
+        wk = None if width is None else width[:, None]
+        beta = _band_weights_y(yf, edges, wk)  # (K, 4, 4, R, ny)
+        eye = torch.eye(4, dtype=beta.dtype, device=beta.device)
+        beta = beta * (eye + optics.crosstalk * (1 - eye))[None, :, :, None, None]
+        beta = beta.reshape(-1, 4, films * r_count, ng)
+        vis_w = _visibility_blur(geometry, optics, pitch, hg.h)[:, None]  # (K, 1)
+        q = geometry.photodiode_xy_m
+        vis_y = torch.stack(
+            [
+                _shield_visibility(yl[:, k], float(q[k, 1]), geometry, optics, vis_w)
+                for k in range(4)
+            ],
+            1,
+        )
+        vis_x = torch.stack(
+            [
+                _shield_visibility(xl[:, k], float(q[k, 0]), geometry, optics, vis_w)
+                for k in range(4)
+            ],
+            1,
+        )
+        v = v * vis_y[:, :, None]
+        u = u * vis_x[:, :, None]
+    else:
+        beta = _band_weights_y(yl, edges, width)  # (K, 4, R, ny)
+    rf = films * r_count
+    u = u.float()
     q_count = v.shape[2]
-    cyq = (v[:, :, None] * beta[:, :, :, None]).reshape(-1, 4 * r_count * q_count, ng).float()
+    cyq = (v[:, :, None] * beta[:, :, :, None]).reshape(-1, 4 * rf * q_count, ng).float()
     dtype = getattr(torch, optics.precision)
-    profiles = torch.empty(bsz, t_len, 4, r_count, ng, dtype=dtype, device=poses.device)
+    profiles = torch.empty(bsz, t_len, 4, rf, ng, dtype=dtype, device=poses.device)
     gy_col, gx_row = g[:, None], g[None, :]  # grid: rows along y (ascending), cols along x
+    sky = None
+    if illumination.shadow_half_side_m > 0 and illumination.ambient > 0:
+        # smooth in h: tabulated at the height nodes (the LED's near field is not, below)
+        sn = ((f + hg.h) / f)[:, None, None]
+        sky = illumination.sky_fraction(gx_row * sn, gy_col * sn, hg.h[:, None, None], f)
+        sky = sky.float()
     with torch.no_grad():
         for t0 in range(0, t_len, optics.time_chunk):
             sl = slice(t0, min(t_len, t0 + optics.time_chunk))
@@ -772,23 +1025,35 @@ def prepare(
             sc = (f + p[..., 4]) / f  # (B, t)
             samp = _sample_grid(raster, g, g, sc, p[..., 3], centres[:, sl])
             if not illumination.uniform:
-                gx = gx_row * sc[..., None, None]  # ground points in the sensor frame
-                gy = gy_col * sc[..., None, None]
-                e = illumination.relative_irradiance(
-                    gx, gy, p[..., 4, None, None], geometry.h_nom_m
-                )
-                samp = samp * e.float()
+                e = illumination.ambient * (1.0 if sky is None else hg.lerp(sky, sl))
+                if illumination.led_irradiance > 0:
+                    gx = gx_row * sc[..., None, None]  # ground points in the sensor frame
+                    gy = gy_col * sc[..., None, None]
+                    hh = p[..., 4, None, None]
+                    e = e + illumination.led_field(gx, gy, hh, geometry.h_nom_m).float()
+                samp = samp * e
             elif illumination.ambient != 1.0:
                 samp = samp * illumination.ambient
             # D Omega ~= sum_q u_q(x) v_q(y): P_{k,r}(x) = sum_q u_q(x) sum_y S(y, x) v_q(y) beta
             bt = sc.numel()
             lhs = hg.lerp(cyq, sl).reshape(bt, -1, ng)
-            inner = torch.bmm(lhs, samp.reshape(bt, ng, ng))  # (bt, 4RQ, nx)
-            inner = inner.reshape(*sc.shape, 4, r_count, q_count, ng)
+            inner = torch.bmm(lhs, samp.reshape(bt, ng, ng))  # (bt, 4 F R Q, nx)
+            inner = inner.reshape(*sc.shape, 4, rf, q_count, ng)
             profiles[:, sl] = (inner * hg.lerp(u, sl)[:, :, :, None]).sum(dim=4)
-    return PreparedViews(
-        profiles, h.clone(), g, poses[..., 0].clone(), geometry, r_count, mask.kind, optics.blur
+    xt = (
+        (optics.crosstalk, optics.shield_half_side_m, optics.shield_depth_m)
+        if films > 1
+        else (0.0, 0.0, 0.0)
     )
+    return PreparedViews(
+        profiles, h.clone(), g, poses[..., 0].clone(), geometry, r_count, mask.kind, optics.blur, xt
+    )
+
+
+def _film_offsets(geometry: SensorGeometry, device) -> torch.Tensor:
+    """(4, 4, 2) q_k - q_j: film j's centre in photodiode k's own-local frame is -(q_k - q_j)."""
+    q = torch.as_tensor(geometry.photodiode_xy_m, device=device)
+    return q[:, None, :] - q[None, :, :]
 
 
 def signals_from_prepared(
@@ -815,8 +1080,14 @@ def signals_from_prepared(
     table = _ProfileTable(mask, geometry, optics.profile_samples, pad)
     hg = _HeightGrid.build(prepared.h_m.to(torch.float64), geometry)
     off, width = _shift_and_blur(geometry, hg.h, prepared.blur)
-    xl = prepared.grid_x[None, None, :] + off[:, :, 0, None]  # (K, 4, Nx)
-    mt = table.blurred(xl, width)  # (K, 4, R, Nx), carries the gradient
+    xl = prepared.grid_x[None, None, :] + off[:, :, 0, None]  # (K, 4, Nx) own-local
+    if prepared.films > 1:
+        dq = _film_offsets(geometry, xl.device)[..., 0]  # (4, 4)
+        xf = xl[:, :, None, :] + dq[None, :, :, None]  # (K, 4, 4, Nx) film-j-local
+        mt = table.blurred(xf, None if width is None else width[:, None])  # (K, 4, 4, R, Nx)
+        mt = mt.reshape(mt.shape[0], 4, -1, mt.shape[-1])
+    else:
+        mt = table.blurred(xl, width)  # (K, 4, R, Nx), carries the gradient
     b, t_len, _, r_count, nx = prepared.profiles.shape
     k_nodes = mt.shape[0]
     # (B T, 4, R Nx) x (4, R Nx, K) -> (B T, 4, K), in the profiles' float32: the products
@@ -917,10 +1188,26 @@ def uniform_ground_signal(
     optics: OpticsSettings = OpticsSettings(),
     n: int = 512,
 ):
-    """(4,) optical signal for a uniform ground: albedo * sum_u D Omega M (blur-invariant)."""
+    """(4,) optical signal for a uniform ground under uniform light (blur-invariant):
+    albedo * sum_j sum_u D Omega(q_j - q_k + u) V(.) M_j(u) (j = k only without crosstalk)."""
     w = geometry.mask_side_m
     px = w / n
     c = (torch.arange(n, dtype=torch.float64, device=mask.device) + 0.5) * px - w / 2
     yy, xx = torch.meshgrid(c.flip(0), c, indexing="ij")
-    dw = _detector_weight(xx, yy, geometry.mask_distance_m, px * px, optics)
-    return albedo * torch.einsum("kij,ij->k", mask.image(geometry, n), dw)
+    img = mask.image(geometry, n)
+    if _films(optics) == 1:
+        dw = _detector_weight(xx, yy, geometry.mask_distance_m, px * px, optics)
+        return albedo * torch.einsum("kij,ij->k", img, dw)
+    q = geometry.photodiode_xy_m
+    vis_w = _visibility_blur(geometry, optics, px, geometry.h_nom_m)
+    out = []
+    for k in range(4):
+        tot = 0.0
+        for j in range(4):
+            lx, ly = q[j, 0] - q[k, 0] + xx, q[j, 1] - q[k, 1] + yy
+            dw = _detector_weight(lx, ly, geometry.mask_distance_m, px * px, optics)
+            dw = dw * _shield_visibility(lx, float(q[k, 0]), geometry, optics, vis_w)
+            dw = dw * _shield_visibility(ly, float(q[k, 1]), geometry, optics, vis_w)
+            tot = tot + (1.0 if j == k else optics.crosstalk) * (img[j] * dw).sum()
+        out.append(tot)
+    return albedo * torch.stack(out)

@@ -4,6 +4,7 @@ parameters from data the model itself makes (with noise)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -69,6 +70,66 @@ def test_weight_map_equals_optics_simulate():
             illumination=ill,
         ).optical[0, 0]
         assert np.all(np.abs(e.numpy() / s.detach().numpy() - 1) < 2e-3), (e, s)
+
+
+@pytest.mark.parametrize("light", ["daylight", "led"])
+def test_weight_map_with_crosstalk_equals_optics_simulate(light):
+    """The two implementations of the terms the idealised simulator lacks agree: the weight
+    map (neighbours' films sampled from film images, per texel) against optics' fast path
+    (neighbours' band profiles on its ground grid), with the shield's visibility, under the
+    shadowed sky and the scene's tilted square LED."""
+    from optics.simulator import OpticsSettings
+    from scenes.calibrate.model import daylight_optics, optics_led_nominal, shield_optics
+    from scenes.config import Led
+
+    tex = builtin_texture("gravel")
+    mask = Mask(MaskParams(xi0=5.0, sigma=1.3, alpha=0.9), learnable=False)
+    hs = Housing()  # the default: 9 cm shield, no baffles
+    wm = WeightModel(G, mask, hs)
+    ill = daylight_optics(G, hs) if light == "daylight" else optics_led_nominal(G, Led(on=True))[0]
+    opt = replace(shield_optics(G, hs), crosstalk=0.8)
+    el = Electronics(gain_v=1.0, enabled=False)
+    for pose in [(0.0, 0.0, 0.0, 0.06), (0.01, -0.02, 0.7, 0.05)]:
+        win = texel_window(tex.shape, tex.pixel_size_m, pose, G, window_radius(G, hs, pose[3]))
+        with torch.no_grad():
+            own, xt = wm.weights(
+                win.gx, win.gy, pose[3], texel_area_m2=tex.pixel_size_m**2, crosstalk=True
+            )
+            fld = torch.as_tensor(optics_field(ill, G, win.gx, win.gy, pose[3]))
+            alb = torch.as_tensor(win.take(tex.image.astype(float)))
+            e_own = (tent(own * fld) * alb).sum((1, 2))
+            e_xt = (tent(xt * fld) * alb).sum((1, 2))
+            s0, s1 = (
+                simulate(
+                    np.array([[0.0, *pose]]),
+                    tex,
+                    mask,
+                    G,
+                    optics=o,
+                    electronics=el,
+                    illumination=ill,
+                ).optical[0, 0]
+                for o in (OpticsSettings(), opt)
+            )
+        # crosstalk is a real share of the light (renders: up to 20 %), not a rounding error
+        assert float((e_xt / e_own).max()) > 0.05, e_xt / e_own
+        assert np.all(np.abs(e_own.numpy() / s0.numpy() - 1) < 3e-3), (e_own, s0)
+        e = e_own + 0.8 * e_xt
+        assert np.all(np.abs(e.numpy() / s1.numpy() - 1) < 3e-3), (e, s1)
+
+
+def test_optics_led_field_equals_the_scene_led():
+    """optics' tilted square LED, set from the scene's Led, is the scene model's irradiance."""
+    from scenes.calibrate.model import led_ground_irradiance, optics_led_nominal
+    from scenes.config import Led
+
+    for led in (Led(on=True), Led(on=True, tilt_rad=0.3, azimuth_rad=1.0, size_m=5e-3)):
+        ill, e_ref = optics_led_nominal(G, led)
+        gx, gy = np.meshgrid(np.linspace(-0.08, 0.12, 41), np.linspace(-0.1, 0.1, 37))
+        for h in (0.045, 0.06, 0.075):
+            want = led_ground_irradiance(G, led, gx, gy, h)
+            got = e_ref * optics_field(ill, G, gx, gy, h)
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * want.max())
 
 
 def test_sky_view_fraction_limits_and_a_numerical_integral():

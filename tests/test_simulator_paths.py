@@ -1,12 +1,20 @@
 """The fast path against the reference path, gradients against finite differences."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from optics.geometry import SensorGeometry
 from optics.masks import Mask, MaskParams
-from optics.simulator import Electronics, OpticsSettings, SettingsError, simulate
+from optics.simulator import (
+    Electronics,
+    Illumination,
+    OpticsSettings,
+    SettingsError,
+    simulate,
+)
 from optics.textures import builtin_texture
 
 NO_EL = Electronics(enabled=False, gain_v=1.0)
@@ -46,7 +54,15 @@ def test_fast_matches_reference_signals(texture):
         assert float(torch.corrcoef(torch.stack([a[0], b[0]]))[0, 1]) >= 0.999
 
 
-def _jacobian(path, poses, tex, geo, params=MaskParams(xi0=6.5, sigma=1.2, alpha=0.8)):
+def _jacobian(
+    path,
+    poses,
+    tex,
+    geo,
+    params=MaskParams(xi0=6.5, sigma=1.2, alpha=0.8),
+    optics=OpticsSettings(),
+    illumination=Illumination(),
+):
     """(3, 2T): d(s_cos, s_sin)/d(raw xi0, sigma, alpha), by forward-mode products."""
     base = Mask(params)
     raws = tuple(p.detach().clone() for p in (base.raw_xi0, base.raw_sigma, base.raw_alpha))
@@ -56,7 +72,16 @@ def _jacobian(path, poses, tex, geo, params=MaskParams(xi0=6.5, sigma=1.2, alpha
         for name, v in (("raw_xi0", rx), ("raw_sigma", rs), ("raw_alpha", ra)):
             delattr(m, name)
             setattr(m, name, v)
-        r = simulate(poses, tex, m, geo, electronics=NO_EL, path=path)
+        r = simulate(
+            poses,
+            tex,
+            m,
+            geo,
+            electronics=NO_EL,
+            path=path,
+            optics=optics,
+            illumination=illumination,
+        )
         return torch.cat([r.s_cos[0], r.s_sin[0]])
 
     rows = []
@@ -77,6 +102,58 @@ def test_fast_matches_reference_gradients():
     assert float(cos.min()) >= 0.999, cos
     ratio = jf.norm(dim=1) / jr.norm(dim=1)
     assert torch.allclose(ratio, torch.ones(3, dtype=torch.float64), atol=0.02), ratio
+
+
+# the housing's effects the idealised sensor leaves out (the calibrated model has them)
+XT = OpticsSettings(crosstalk=1.0)
+SKY = Illumination(shadow_half_side_m=0.045)
+LED = Illumination(
+    ambient=0.0,
+    led_irradiance=1.0,
+    led_xy_m=(0.06, 0.0),
+    led_height_above_mask_m=-0.0386,
+    led_tilt_rad=math.radians(60),
+    led_azimuth_rad=math.pi,
+    led_size_m=3e-3,
+)
+
+
+@pytest.mark.parametrize(
+    "optics, illumination",
+    [
+        (XT, Illumination()),
+        (XT, SKY),
+        (XT, LED),
+        (OpticsSettings(crosstalk=0.5, shield_depth_m=0), SKY),
+    ],
+    ids=["crosstalk", "crosstalk-shadowed-sky", "crosstalk-tilted-led", "no-shield"],
+)
+def test_fast_matches_reference_with_the_housing(optics, illumination):
+    geo = SensorGeometry()
+    tex = builtin_texture("gravel")
+    poses = curvy_run(40)
+    m = Mask(MaskParams(xi0=6.5, sigma=1.2, alpha=0.8))
+    kw = dict(electronics=NO_EL, optics=optics, illumination=illumination)
+    with torch.no_grad():
+        fast = simulate(poses, tex, m, geo, **kw)
+        ref = simulate(poses, tex, m, geo, path="reference", **kw)
+        plain = simulate(poses, tex, m, geo, electronics=NO_EL, illumination=illumination)
+    assert rel_rms(fast.optical, ref.optical) <= 0.01
+    # differential signals: 2.5 % (measured 1.0-2.0 %; the shadow's kinks on the coarser grid)
+    for a, b in ((fast.s_cos, ref.s_cos), (fast.s_sin, ref.s_sin)):
+        assert rel_rms(a - a.mean(), b - b.mean()) <= 0.025
+    # the crosstalk is a real share of the light, so the check above is not vacuous
+    assert float((fast.optical / plain.optical).max()) > 1.05
+
+
+def test_fast_matches_reference_gradients_with_the_housing():
+    geo = SensorGeometry()
+    tex = builtin_texture("gravel")
+    poses = curvy_run(40)
+    jf = _jacobian("fast", poses, tex, geo, optics=XT, illumination=SKY)
+    jr = _jacobian("reference", poses, tex, geo, optics=XT, illumination=SKY)
+    cos = torch.nn.functional.cosine_similarity(jf, jr, dim=1)
+    assert float(cos.min()) >= 0.999, cos
 
 
 def test_freeform_fast_matches_reference():

@@ -7,9 +7,10 @@ nominal photodiode side):
   scene's illumination (ambient, tilted LED, shadowed daylight); per light a level factor
   gamma (1 = the nominal light) and a crosstalk amplitude delta (delta / gamma = the
   crosstalk visibility factor, 1 = geometric);
-* the **optics model**: what ``optics.simulate`` can represent (own film only, its
-  ``Illumination``: uniform ambient, or a downward cos^m LED of fitted position, height,
-  exponent and reference irradiance E_ref).
+* the **optics model**: what ``optics.simulate`` represents: its crosstalk term (weight
+  delta / gamma from the full fit) and its ``Illumination``: uniform or shadowed ambient
+  light (E_ref fitted), or a tilted square cos^m LED (tilt, azimuth and size from the
+  scene; position, height, exponent and E_ref fitted).
 
 The full model is fitted first, by variable projection: for given (n, b) the kernels are
 linear in (gamma, delta) per light, solved exactly; (n, b) minimise the projected residual.
@@ -21,7 +22,7 @@ correlation of neighbouring kernel texels (the renderer's bilinear splats correl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -262,6 +263,7 @@ class OpticsLightFit:
     e_ref: float
     stderr: dict
     kernel_rel_rms: float
+    crosstalk: float = 0.0
 
 
 def fit_optics_light(
@@ -271,24 +273,26 @@ def fit_optics_light(
     blur: float,
     initial: Illumination,
     e_ref0: float,
+    crosstalk: float = 0.0,
 ) -> OpticsLightFit:
-    """Fit optics' Illumination for ``light`` (LED: position, height, exponent; uniform: E_ref
-    only) on the kernels, own film only, with the detector parameters fixed."""
+    """Fit optics' Illumination for ``light`` (LED: position, height, exponent; otherwise
+    E_ref only) on the kernels, with the detector parameters and the crosstalk weight fixed
+    (0: own film only)."""
     g = fitter.geometry
     obs = [o for o in fitter.obs if o.light == light]
     owns = []
     with torch.no_grad():
         for o in obs:
-            own, _ = fitter.models[light].weights(
+            own, xt = fitter.models[light].weights(
                 o.window.gx,
                 o.window.gy,
                 o.pose[3],
                 exponent=exponent,
                 blur_scale=blur,
                 texel_area_m2=o.window.pixel_size_m**2,
-                crosstalk=False,
+                crosstalk=crosstalk > 0,
             )
-            owns.append(own)
+            owns.append(own + crosstalk * xt)
     y = np.concatenate([o.K.ravel() for o in obs])
     norm = fitter.norm[light]
 
@@ -300,7 +304,8 @@ def fit_optics_light(
         return np.concatenate(cols)
 
     def make(p) -> Illumination:
-        return Illumination(
+        return replace(
+            initial,
             ambient=0.0,
             led_irradiance=1.0,
             led_xy_m=(float(p[0]), float(p[1])),
@@ -312,14 +317,18 @@ def fit_optics_light(
         e = float(a @ y / (a @ a))
         return e, (e * a - y) / norm
 
-    if initial.uniform:
+    if initial.led_irradiance == 0:
         a = basis(initial)
         e, r = project(a)
         jac = (a / norm)[:, None]
         se = np.sqrt(np.diag(_covariance(jac, r, 1.0)))
         rel = float(np.sqrt(np.sum((e * a - y) ** 2) / np.sum(y**2)))
         return OpticsLightFit(
-            initial, e * initial.ambient, {"reference_irradiance_w_m2": float(se[0])}, rel
+            initial,
+            e * initial.ambient,
+            {"reference_irradiance_w_m2": float(se[0])},
+            rel,
+            crosstalk,
         )
     h_min = min(o.pose[3] for o in obs)
     p0 = np.array([*initial.led_xy_m, initial.led_height_above_mask_m, initial.led_exponent])
@@ -348,4 +357,5 @@ def fit_optics_light(
             "reference_irradiance_w_m2": float(se[4]),
         },
         rel,
+        crosstalk,
     )

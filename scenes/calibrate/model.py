@@ -39,6 +39,8 @@ from optics.simulator import (
     _band_weights_y,
     _detector_weight,
     _ProfileTable,
+    _shield_visibility,
+    _visibility_blur,
 )
 
 from ..config import Housing, Led
@@ -174,19 +176,22 @@ class WeightModel:
         beta = _band_weights_y(c.expand(4, n), self.mask.band_edges(g), width)  # (4, R, n)
         return torch.einsum("krx,kry->kyx", prof, beta), -half, step
 
-    def visibility(self, k: int, mx: torch.Tensor, my: torch.Tensor) -> torch.Tensor:
-        """1 where the ray from q_k through mask point m clears the shield's walls."""
-        g, hs = self.geometry, self.housing
-        f = g.mask_distance_m
-        depth = hs.shield_depth_m if hs.shield else f
-        if depth <= f:
-            return torch.ones_like(mx)
-        q = g.photodiode_xy_m[k]
-        sc = depth / f
-        px = q[0] + (mx - q[0]) * sc
-        py = q[1] + (my - q[1]) * sc
-        half = hs.inner_side_m() / 2
-        return ((px.abs() < half) & (py.abs() < half)).to(mx.dtype)
+    def shield_settings(self) -> OpticsSettings:
+        """The housing's shield as optics' crosstalk settings (weight 1: geometric)."""
+        return shield_optics(self.geometry, self.housing)
+
+    def visibility(
+        self, k: int, mx: torch.Tensor, my: torch.Tensor, h: float, cell_m: float = 0.0
+    ) -> torch.Tensor:
+        """Where the ray from q_k through mask point m clears the shield's walls at height h
+        (optics' own visibility; ``cell_m``: the sample pitch in the mask plane, over which
+        the edge is averaged)."""
+        g = self.geometry
+        opt = self.shield_settings()
+        w = _visibility_blur(g, opt, cell_m, h)
+        q = g.photodiode_xy_m
+        vx = _shield_visibility(mx - q[k, 0], float(q[k, 0]), g, opt, w)
+        return vx * _shield_visibility(my - q[k, 1], float(q[k, 1]), g, opt, w)
 
     def weights(
         self,
@@ -242,7 +247,9 @@ class WeightModel:
             dw = _detector_weight(mx - pd[k, 0], my - pd[k, 1], f, area, opt)
             if with_xt:
                 own.append(tr[k] * dw)
-                xt.append((tr.sum(0) - tr[k]) * dw * self.visibility(k, mx, my))
+                vis = self.visibility(k, mx, my, h, math.sqrt(texel_area_m2) * s)
+                own[-1] = own[-1] * vis
+                xt.append((tr.sum(0) - tr[k]) * dw * vis)
             else:
                 own.append(tr[0] * dw)
                 xt.append(torch.zeros_like(dw))
@@ -250,47 +257,35 @@ class WeightModel:
 
 
 # -------------------------------------------------------------- illumination
-def _polygon_form_factor(px, py, verts: np.ndarray) -> np.ndarray:
-    """Form factor from horizontal, upward ground elements at (px, py, 0) to a polygon.
+def shield_optics(geometry: SensorGeometry, housing: Housing) -> OpticsSettings:
+    """optics' crosstalk settings (weight 1) for the housing's shield (no shield: the
+    plate's edge, i.e. no cut below the mask plane)."""
+    depth = housing.shield_depth_m if housing.shield else 0.0
+    return OpticsSettings(
+        crosstalk=0.0 if housing.baffles else 1.0,
+        shield_half_side_m=housing.inner_side_m() / 2,
+        shield_depth_m=depth,
+    )
 
-    Lambert's contour formula F = |sum_i gamma_i n . (r_i x r_{i+1}) / |r_i x r_{i+1}|| / 2 pi.
-    """
-    r = verts[None, :, :] - np.stack([px, py, np.zeros_like(px)], -1)[:, None, :]
-    u = r / np.linalg.norm(r, axis=-1, keepdims=True)
-    tot = np.zeros(len(px))
-    for i in range(len(verts)):
-        a, b = u[:, i], u[:, (i + 1) % len(verts)]
-        cr = np.cross(a, b)
-        cn = np.linalg.norm(cr, axis=-1)
-        ang = np.arctan2(cn, (a * b).sum(-1))
-        tot += np.where(cn > 0, ang * cr[:, 2] / np.where(cn > 0, cn, 1.0), 0.0)
-    return np.abs(tot) / (2 * math.pi)
+
+def daylight_optics(geometry: SensorGeometry, housing: Housing) -> Illumination:
+    """optics' Illumination for uniform daylight shaded by the housing/shield box."""
+    depth = housing.shield_depth_m if housing.shield else geometry.mask_distance_m
+    return Illumination(
+        ambient=1.0,
+        shadow_half_side_m=housing.inner_side_m() / 2,
+        shadow_depth_m=depth,
+        shadow_top_m=housing.top_clearance_m,
+    )
 
 
 def sky_view_fraction(geometry: SensorGeometry, housing: Housing, gx, gy, h: float) -> np.ndarray:
     """Fraction of a uniform sky's irradiance reaching ground points (gx, gy) (sensor frame)
-    past the housing / shield box (a convex black box from the board down to the shield
-    rim: its faces that face the point, by Lambert's formula, are the blocked sky)."""
-    f = geometry.mask_distance_m
-    depth = housing.shield_depth_m if housing.shield else f
-    a = housing.inner_side_m() / 2
-    zb = f + h - depth
-    zt = f + h + housing.top_clearance_m
-    px = np.asarray(gx, dtype=np.float64).ravel()
-    py = np.asarray(gy, dtype=np.float64).ravel()
-    blocked = _polygon_form_factor(
-        px, py, np.array([[-a, -a, zb], [a, -a, zb], [a, a, zb], [-a, a, zb]])
-    )
-    sides = {
-        "+x": (px > a, [[a, -a, zb], [a, a, zb], [a, a, zt], [a, -a, zt]]),
-        "-x": (px < -a, [[-a, -a, zb], [-a, a, zb], [-a, a, zt], [-a, -a, zt]]),
-        "+y": (py > a, [[-a, a, zb], [a, a, zb], [a, a, zt], [-a, a, zt]]),
-        "-y": (py < -a, [[-a, -a, zb], [a, -a, zb], [a, -a, zt], [-a, -a, zt]]),
-    }
-    for sel, v in sides.values():
-        if sel.any():
-            blocked[sel] += _polygon_form_factor(px[sel], py[sel], np.array(v, dtype=np.float64))
-    return np.clip(1.0 - blocked, 0.0, 1.0).reshape(np.shape(gx))
+    past the housing / shield box: optics' :func:`~optics.simulator.sky_view_fraction`."""
+    ill = daylight_optics(geometry, housing)
+    t = torch.as_tensor(np.asarray(gx, dtype=np.float64))
+    u = torch.as_tensor(np.asarray(gy, dtype=np.float64))
+    return ill.sky_fraction(t, u, float(h), geometry.mask_distance_m).numpy()
 
 
 def led_ground_irradiance(geometry: SensorGeometry, led: Led, gx, gy, h: float) -> np.ndarray:
@@ -319,17 +314,29 @@ def _led_point(geometry: SensorGeometry, led: Led, c, gx, gy, h: float) -> np.nd
     return (led.power_w / math.pi) * cos_l * cos_p / r2
 
 
-def optics_led_nominal(geometry: SensorGeometry, led: Led) -> tuple[Illumination, float]:
-    """The optics Illumination nearest the scene's LED without fitting, and its E_ref (W/m^2):
-    a downward Lambertian (m = 1) at the LED's position, I0 = P / pi."""
+def optics_led_nominal(
+    geometry: SensorGeometry, led: Led, *, idealised: bool = False
+) -> tuple[Illumination, float]:
+    """The optics Illumination of the scene's LED without fitting, and its E_ref (W/m^2):
+    a Lambertian (m = 1) square of the LED's size, position and tilt, I0 = P / pi.
+    ``idealised``: the simulator's old approximation, a downward point at the same place."""
     f = geometry.mask_distance_m
     z_above_mask = led.position_m[2] + f
+    tilt = dict(
+        led_tilt_rad=abs(led.tilt_rad),
+        # scenes tilt the axis towards -(cos az, sin az), optics towards +(cos az, sin az)
+        led_azimuth_rad=math.remainder(
+            led.azimuth_rad + (math.pi if led.tilt_rad >= 0 else 0.0), 2 * math.pi
+        ),
+        led_size_m=led.size_m,
+    )
     ill = Illumination(
         ambient=0.0,
         led_irradiance=1.0,
         led_xy_m=(led.position_m[0], led.position_m[1]),
         led_height_above_mask_m=z_above_mask,
         led_exponent=1.0,
+        **({} if idealised else tilt),
     )
     z0 = geometry.h_nom_m + z_above_mask
     return ill, led.power_w / math.pi / z0**2
@@ -340,4 +347,4 @@ def optics_field(illum: Illumination, geometry: SensorGeometry, gx, gy, h: float
     t = torch.as_tensor(np.asarray(gx, dtype=np.float64))
     u = torch.as_tensor(np.asarray(gy, dtype=np.float64))
     hh = torch.tensor(float(h), dtype=torch.float64)
-    return illum.relative_irradiance(t, u, hh, geometry.h_nom_m).numpy()
+    return illum.relative_irradiance(t, u, hh, geometry).numpy()

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from optics.calibration import Calibration, LightCalibration
+from optics.calibration import ILLUMINATION_KEYS, Calibration, LightCalibration
 from optics.geometry import SensorGeometry
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings, simulate
@@ -21,8 +21,10 @@ from ..config import Led, Terrain
 from .fit import KernelFitter, KernelObs, fit_optics_light
 from .model import (
     WeightModel,
+    daylight_optics,
     led_ground_irradiance,
     optics_led_nominal,
+    shield_optics,
     sky_view_fraction,
     tent,
     texel_window,
@@ -162,10 +164,19 @@ def _field_full(light: str, cfg, geometry, gx, gy, h) -> np.ndarray:
     return cfg.daylight.irradiance_w_m2 * sky_view_fraction(geometry, cfg.housing, gx, gy, h)
 
 
-def _nominal_optics(light: str, geometry) -> tuple[Illumination, float]:
+def _nominal_optics(light: str, geometry, *, idealised: bool) -> tuple[Illumination, float]:
+    """optics' Illumination for a light and its E_ref without fitting. ``idealised``: the
+    simulator's defaults (a downward point LED, unshadowed daylight), the *before* model;
+    otherwise the scene's light in optics' terms (tilted square LED, shadowed daylight), the
+    starting point of the fit."""
     if light == "led":
-        return optics_led_nominal(geometry, Led(on=True))
-    return Illumination(ambient=1.0), AMBIENT_W_M2 if light == "ambient" else SKY_W_M2
+        return optics_led_nominal(geometry, Led(on=True), idealised=idealised)
+    if light == "daylight":
+        ill = (
+            Illumination() if idealised else daylight_optics(geometry, light_config(light).housing)
+        )
+        return ill, SKY_W_M2
+    return Illumination(ambient=1.0), AMBIENT_W_M2
 
 
 def _poses(rng, heights, h_nom, yaw0=True):
@@ -359,9 +370,10 @@ class _Run:
         n, b = self.full.exponent[0], self.full.blur_scale[0]
         self.optics_fits = {}
         for lt in self.lights:
-            ill0, e0 = _nominal_optics(lt, self.geometry)
+            ill0, e0 = _nominal_optics(lt, self.geometry, idealised=False)
+            xt = self.full.crosstalk.get(lt, (0.0, 0.0))[0]
             self.say(f"fitting optics' illumination for {lt}")
-            self.optics_fits[lt] = fit_optics_light(self.fitter, lt, n, b, ill0, e0)
+            self.optics_fits[lt] = fit_optics_light(self.fitter, lt, n, b, ill0, e0, xt)
 
     def calibration(self) -> Calibration:
         n, b = self.full.exponent, self.full.blur_scale
@@ -371,12 +383,9 @@ class _Run:
             il = of.illumination
             lights[lt] = LightCalibration(
                 reference_irradiance_w_m2=of.e_ref,
-                ambient=il.ambient,
-                led_irradiance=il.led_irradiance,
-                led_xy_m=tuple(il.led_xy_m),
-                led_height_above_mask_m=il.led_height_above_mask_m,
-                led_exponent=il.led_exponent,
+                crosstalk=of.crosstalk,
                 stderr=of.stderr,
+                **{k: getattr(il, k) for k in ILLUMINATION_KEYS},
             )
         xt = [v for v in self.full.crosstalk.values()]
         if xt:
@@ -401,6 +410,8 @@ class _Run:
             h_nom_m=self.h_nom,
             crosstalk_scale=xs,
             crosstalk_fraction=frac,
+            shield_half_side_m=self.shield.shield_half_side_m,
+            shield_depth_m=self.shield.shield_depth_m,
             stderr=stderr,
             metrics=metrics,
             source=f"mvio calibrate --scale {self.scale} (seed {self.seed})",
@@ -415,9 +426,11 @@ class _Run:
             geom = self.geometry.replace(photodiode_side_m=b * self.geometry.photodiode_side_m)
             of = self.optics_fits[light]
             ill, e_ref = of.illumination, of.e_ref
+            opt = replace(self.shield, directional_exponent=n, crosstalk=of.crosstalk)
         else:
             n, geom = 1.0, self.geometry
-            ill, e_ref = _nominal_optics(light, self.geometry)
+            ill, e_ref = _nominal_optics(light, self.geometry, idealised=True)
+            opt = OpticsSettings()
         el = Electronics(gain_v=e_ref / math.pi, enabled=False)
         p = np.array([[0.0, *q] for q in poses])
         r = simulate(
@@ -425,11 +438,16 @@ class _Run:
             tex,
             mask,
             geom,
-            optics=OpticsSettings(directional_exponent=n),
+            optics=opt,
             electronics=el,
             illumination=ill,
         )
         return r.detectors_v[0]
+
+    @property
+    def shield(self) -> OpticsSettings:
+        """The shield of the lights with crosstalk (the default housing) as optics settings."""
+        return shield_optics(self.geometry, light_config("led").housing)
 
     def predict_full(self, pose, tex, light, cfg=None, mask=None, grad=False):
         cfg = cfg or light_config(light)

@@ -198,7 +198,21 @@ def write_report(run, cal) -> tuple[dict, Path]:
             f"| optics E_ref {lt}, W/m^2 | {of.e_ref:.4g} | "
             f"{se.get('reference_irradiance_w_m2', 0):.2g} | |"
         )
-        if not il.uniform:
+        if il.shadow_half_side_m > 0:
+            L.append(
+                f"| optics {lt} shadow box half side, depth, mm (from the housing) | "
+                f"{il.shadow_half_side_m * 1e3:.1f}, {il.shadow_depth_m * 1e3:.1f} | | |"
+            )
+        if of.crosstalk > 0:
+            L.append(
+                f"| optics crosstalk weight {lt} (from the full fit) | {of.crosstalk:.4f} | | 1 |"
+            )
+        if il.led_irradiance > 0:
+            L.append(
+                f"| optics LED tilt, azimuth, deg; size, mm (from the scene) | "
+                f"{math.degrees(il.led_tilt_rad):.1f}, {math.degrees(il.led_azimuth_rad):.1f}; "
+                f"{il.led_size_m * 1e3:.1f} | | 60, 180; 3 |"
+            )
             L.append(
                 f"| optics LED x, y, mm | {il.led_xy_m[0] * 1e3:.2f}, {il.led_xy_m[1] * 1e3:.2f}"
                 f" | {se['led_xy_m'][0] * 1e3:.2f}, {se['led_xy_m'][1] * 1e3:.2f} | 60, 0 |"
@@ -209,7 +223,7 @@ def write_report(run, cal) -> tuple[dict, Path]:
             )
             L.append(
                 f"| optics LED exponent m | {il.led_exponent:.3f} | {se['led_exponent']:.3f} |"
-                " 1 (tilted 60 deg in the scene) |"
+                " 1 (Lambertian) |"
             )
     L += [
         "",
