@@ -11,11 +11,19 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from dataclasses import replace
 
 import torch
 
 from optics import Mask, SensorGeometry
-from optics.simulator import Electronics, OpticsSettings, prepare, signals_from_prepared, simulate
+from optics.simulator import (
+    Electronics,
+    Illumination,
+    OpticsSettings,
+    prepare,
+    signals_from_prepared,
+    simulate,
+)
 from optics.textures import builtin_texture
 
 
@@ -141,6 +149,25 @@ def main() -> None:
         f"with prepared views cached: {pf.shape[0] / t_cached:.1f}"
     )
     print(tcn_line)
+
+    # the housing terms (crosstalk through neighbours' films, shadowed sky): the same windows
+    opt_h = replace(opt, crosstalk=1.0)
+    sky = Illumination(shadow_half_side_m=0.045)
+    prep_h = prepare(pf, tex, mask, geo, opt_h, sky)
+    t_prep_h = timed(lambda: prepare(pf, tex, mask, geo, opt_h, sky))
+
+    def cached_step_h():
+        mask.zero_grad()
+        signals_from_prepared(prep_h, mask, opt_h).pow(2).mean().backward()
+
+    t_cached_h = timed(cached_step_h, 3)
+    print(
+        f"with crosstalk + shadowed sky: prepare {t_prep_h / pf.shape[0] * 1e3:.1f} ms/window "
+        f"({t_prep_h / t_prep:.1f}x), cached mask part {t_cached_h / pf.shape[0] * 1e3:.2f} "
+        f"ms/window ({t_cached_h / t_cached:.1f}x), cached views "
+        f"{prep_h.nbytes / prep.nbytes:.1f}x the bytes "
+        f"({prep_h.nbytes / pf.shape[0] / 2**20:.1f} MiB/window)"
+    )
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from scenes.calibrate.model import (
     optics_field,
     sky_view_fraction,
     tent,
+    texel_mean,
     texel_window,
     window_radius,
 )
@@ -214,7 +215,13 @@ def test_optics_led_fit_recovers_a_known_led():
     true = {"n": 1.0, "b": 1.0, "gamma": 30.0, "delta": 0.0}
     poses = [(0.0, 0.0, 0.0, 0.05), (0.0, 0.01, 0.4, 0.07)]
     wm, obs = _synthetic_obs(
-        "led", hs, poses, true, lambda w, p: optics_field(ill, G, w.gx, w.gy, p[3]), 0.02, rng
+        "led",
+        hs,
+        poses,
+        true,
+        lambda w, p: texel_mean(lambda x, y: optics_field(ill, G, x, y, p[3]), w.gx, w.gy),
+        0.02,
+        rng,
     )
     fitter = KernelFitter(G, {"led": wm}, obs)
     start = Illumination(
@@ -224,7 +231,7 @@ def test_optics_led_fit_recovers_a_known_led():
         led_height_above_mask_m=-0.0386,
         led_exponent=1.0,
     )
-    r = fit_optics_light(fitter, "led", 1.0, 1.0, start, 10.0)
+    r = fit_optics_light(fitter, "led", 1.0, 1.0, start, 10.0, fit_exponent=True)
     assert r.illumination.led_xy_m == pytest.approx((0.045, -0.01), abs=1e-3)
     assert r.illumination.led_height_above_mask_m == pytest.approx(-0.025, abs=1e-3)
     assert r.illumination.led_exponent == pytest.approx(2.5, abs=0.1)
@@ -245,3 +252,22 @@ def test_render_cache_is_content_addressed(tmp_path):
     assert len(calls) == 2 and cache.hits == 1 and cache.misses == 2
     assert np.array_equal(a["x"], b["x"]) and np.array_equal(a["x"], c["x"])
     assert not list(tmp_path.rglob("*.part"))  # written atomically, nothing left behind
+
+
+def test_dominant_frequency_ignores_drift_and_keeps_sign_and_phase():
+    """A 19 Hz rotation under a strong drift and a 1.5 Hz swell (what a coarse texture and
+    the light do on a short run): the frequency within 0.3 %, the sign of the rotation and
+    the cos-sin phase within 2 deg; a naive periodogram would pick the swell."""
+    from scenes.calibrate.pipeline import dominant_frequency
+
+    t = np.arange(200) / 250.0
+    for sign in (1.0, -1.0):
+        ph = 2 * np.pi * 19.0 * t
+        drift = 3.0 * t + 2.0 * np.sin(2 * np.pi * 1.5 * t)
+        sc = np.cos(ph) + drift
+        ss = sign * np.sin(ph) + 0.5 * drift
+        r = dominant_frequency(t, sc, ss, min_abs_hz=19.0 / 3)
+        assert r["frequency_hz"] == pytest.approx(sign * 19.0, rel=3e-3)
+        assert abs(abs(r["phase_deg"]) - 90.0) < 2.0
+        naive = dominant_frequency(t, sc, ss)
+        assert abs(naive["frequency_hz"]) < 5.0

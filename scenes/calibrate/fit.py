@@ -31,7 +31,7 @@ from scipy.optimize import least_squares
 from optics.geometry import SensorGeometry
 from optics.simulator import Illumination
 
-from .model import TexelWindow, WeightModel, optics_field, tent
+from .model import TexelWindow, WeightModel, optics_field, tent, texel_mean
 
 
 @dataclass
@@ -274,10 +274,13 @@ def fit_optics_light(
     initial: Illumination,
     e_ref0: float,
     crosstalk: float = 0.0,
+    fit_exponent: bool = False,
 ) -> OpticsLightFit:
     """Fit optics' Illumination for ``light`` (LED: position, height, exponent; otherwise
     E_ref only) on the kernels, with the detector parameters and the crosstalk weight fixed
-    (0: own film only)."""
+    (0: own film only). The LED's cos^m exponent stays at ``initial``'s unless
+    ``fit_exponent``: on 2 mm kernels it trades off against the LED's height and position
+    (fitted m = 0.76 for the scene's Lambertian LED, and a worse validation error)."""
     g = fitter.geometry
     obs = [o for o in fitter.obs if o.light == light]
     owns = []
@@ -299,7 +302,10 @@ def fit_optics_light(
     def basis(ill: Illumination):
         cols = []
         for o, own in zip(obs, owns):
-            fld = torch.as_tensor(optics_field(ill, g, o.window.gx, o.window.gy, o.pose[3]))
+            fld = texel_mean(
+                lambda x, y, h=o.pose[3]: optics_field(ill, g, x, y, h), o.window.gx, o.window.gy
+            )
+            fld = torch.as_tensor(fld)
             cols.append((tent(own * fld) / math.pi).numpy().ravel())
         return np.concatenate(cols)
 
@@ -317,12 +323,25 @@ def fit_optics_light(
         e = float(a @ y / (a @ a))
         return e, (e * a - y) / norm
 
+    def binned_rel(a, e):
+        # the full model's statistic (KernelFitter.kernel_metrics): 2 x 2-binned kernels
+        num = den = 0.0
+        i = 0
+        for o in obs:
+            n = o.K.size
+            kb = _bin2(o.K)
+            mb = _bin2(e * a[i : i + n].reshape(o.K.shape))
+            num += float(((mb - kb) ** 2).sum())
+            den += float((kb**2).sum())
+            i += n
+        return math.sqrt(num / den)
+
     if initial.led_irradiance == 0:
         a = basis(initial)
         e, r = project(a)
         jac = (a / norm)[:, None]
         se = np.sqrt(np.diag(_covariance(jac, r, 1.0)))
-        rel = float(np.sqrt(np.sum((e * a - y) ** 2) / np.sum(y**2)))
+        rel = binned_rel(a, e)
         return OpticsLightFit(
             initial,
             e * initial.ambient,
@@ -334,19 +353,25 @@ def fit_optics_light(
     p0 = np.array([*initial.led_xy_m, initial.led_height_above_mask_m, initial.led_exponent])
     lo = np.array([-0.3, -0.3, -h_min + 2e-3, 0.0])
     hi = np.array([0.3, 0.3, 0.5, 50.0])
+    nf = 4 if fit_exponent else 3
+
+    def full_p(q):
+        return np.concatenate([q, p0[nf:]])
+
     sol = least_squares(
-        lambda p: project(basis(make(p)))[1],
-        np.clip(p0, lo, hi),
-        bounds=(lo, hi),
+        lambda q: project(basis(make(full_p(q))))[1],
+        np.clip(p0, lo, hi)[:nf],
+        bounds=(lo[:nf], hi[:nf]),
         diff_step=1e-3,
-        x_scale=np.array([0.01, 0.01, 0.01, 1.0]),
+        x_scale=np.array([0.01, 0.01, 0.01, 1.0])[:nf],
     )
-    ill = make(sol.x)
+    ill = make(full_p(sol.x))
     a = basis(ill)
     e, r = project(a)
     jac = np.concatenate([sol.jac, (a / norm)[:, None]], 1)
     se = np.sqrt(np.clip(np.diag(_covariance(jac, r, 1.0)), 0, None))
-    rel = float(np.sqrt(np.sum((e * a - y) ** 2) / np.sum(y**2)))
+    se = np.concatenate([se[:nf], [0.0] * (4 - nf), se[nf:]])
+    rel = binned_rel(a, e)
     return OpticsLightFit(
         ill,
         e,

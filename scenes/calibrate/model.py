@@ -342,6 +342,24 @@ def optics_led_nominal(
     return ill, led.power_w / math.pi / z0**2
 
 
+def texel_mean(fn, gx, gy) -> np.ndarray:
+    """fn(gx, gy) averaged over each texel's bilinear (tent) footprint, 4 x 4 points per
+    texel: near the LED the field changes within a texel. (gx, gy): (nr, nc) texel centres
+    of a regular grid; other shapes are point-sampled."""
+    if np.ndim(gx) != 2 or min(np.shape(gx)) < 2:
+        return fn(gx, gy)
+    col = (gx[0, 1] - gx[0, 0], gy[0, 1] - gy[0, 0])  # one texel along the columns
+    row = (gx[1, 0] - gx[0, 0], gy[1, 0] - gy[0, 0])
+    offs = np.array([-0.75, -0.25, 0.25, 0.75])
+    wts = (1 - np.abs(offs)) / np.sum(1 - np.abs(offs))
+    out = np.zeros(np.shape(gx))
+    for a, wa in zip(offs, wts):
+        for b, wb in zip(offs, wts):
+            dx, dy = a * col[0] + b * row[0], a * col[1] + b * row[1]
+            out += wa * wb * fn(gx + dx, gy + dy)
+    return out
+
+
 def optics_field(illum: Illumination, geometry: SensorGeometry, gx, gy, h: float) -> np.ndarray:
     """optics' relative ground irradiance (its own formula) at sensor-frame points."""
     t = torch.as_tensor(np.asarray(gx, dtype=np.float64))

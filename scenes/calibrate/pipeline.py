@@ -27,6 +27,7 @@ from .model import (
     shield_optics,
     sky_view_fraction,
     tent,
+    texel_mean,
     texel_window,
     window_radius,
 )
@@ -78,8 +79,8 @@ SCALE_SPECS = {
         val_textures=("gravel", "tiles-2", "wood-3", "carpet-1"),
         val_poses_per_texture=3,
         signal_spp=1 << 18,
-        traj_steps=200,
-        traj_spp=1 << 16,
+        traj_steps=500,
+        traj_spp=1 << 17,
         grad_poses=3,
         grad_spp=1 << 16,
         grad_passes=3,
@@ -147,20 +148,7 @@ def _field_full(light: str, cfg, geometry, gx, gy, h) -> np.ndarray:
     if light == "ambient":
         return np.full(np.shape(gx), cfg.ambient_irradiance_w_m2)
     if light == "led":
-        # averaged over the texel's bilinear footprint: near the LED the field changes
-        # within a texel
-        if np.ndim(gx) != 2 or min(np.shape(gx)) < 2:
-            return led_ground_irradiance(geometry, cfg.led, gx, gy, h)
-        col = (gx[0, 1] - gx[0, 0], gy[0, 1] - gy[0, 0])  # one texel along the columns
-        row = (gx[1, 0] - gx[0, 0], gy[1, 0] - gy[0, 0])
-        offs = np.array([-0.75, -0.25, 0.25, 0.75])
-        wts = (1 - np.abs(offs)) / np.sum(1 - np.abs(offs))
-        out = np.zeros(np.shape(gx))
-        for a, wa in zip(offs, wts):
-            for b, wb in zip(offs, wts):
-                dx, dy = a * col[0] + b * row[0], a * col[1] + b * row[1]
-                out += wa * wb * led_ground_irradiance(geometry, cfg.led, gx + dx, gy + dy, h)
-        return out
+        return texel_mean(lambda x, y: led_ground_irradiance(geometry, cfg.led, x, y, h), gx, gy)
     return cfg.daylight.irradiance_w_m2 * sky_view_fraction(geometry, cfg.housing, gx, gy, h)
 
 
@@ -227,16 +215,33 @@ def signal_metrics(ren: np.ndarray, sim: np.ndarray, stderr: np.ndarray | None =
     return out
 
 
-def dominant_frequency(t: np.ndarray, s_cos: np.ndarray, s_sin: np.ndarray) -> dict:
+def dominant_frequency(
+    t: np.ndarray, s_cos: np.ndarray, s_sin: np.ndarray, min_abs_hz: float = 0.0
+) -> dict:
     """Frequency (Hz, signed: the rotation sense of s_cos + i s_sin) maximising the
-    periodogram, and the cos-to-sin phase (deg) at it."""
+    periodogram, and the cos-to-sin phase (deg) at it.
+
+    Each signal is detrended (least-squares line) and Hann-windowed first: a texture's coarse
+    structure and the light's drift put their power near 0 Hz, and on a run of a second the
+    leakage of that power can outweigh the mask's passband. ``min_abs_hz`` excludes
+    |f| < min_abs_hz from the search (the caller's guard against such drift).
+    """
     from scipy.optimize import minimize_scalar
 
     t = np.asarray(t, float)
-    z = (s_cos - s_cos.mean()) + 1j * (s_sin - s_sin.mean())
+
+    def prep(x):
+        x = np.asarray(x, float)
+        a = np.polyfit(t - t.mean(), x, 1)
+        return x - np.polyval(a, t - t.mean())
+
+    win = np.hanning(len(t)) if len(t) > 2 else np.ones(len(t))
+    xc, xs = prep(s_cos) * win, prep(s_sin) * win
+    z = xc + 1j * xs
     dt = float(np.median(np.diff(t)))
     fs = np.linspace(-0.5 / dt, 0.5 / dt, 4096)
     p = np.abs(np.exp(-2j * np.pi * fs[:, None] * t[None, :]) @ z)
+    p[np.abs(fs) < min_abs_hz] = -1.0
     f0 = fs[int(np.argmax(p))]
     df = fs[1] - fs[0]
     r = minimize_scalar(
@@ -246,8 +251,8 @@ def dominant_frequency(t: np.ndarray, s_cos: np.ndarray, s_sin: np.ndarray) -> d
     )
     f = float(r.x)
     e = np.exp(-2j * np.pi * f * t)
-    a_c = np.sum((s_cos - s_cos.mean()) * e)
-    a_s = np.sum((s_sin - s_sin.mean()) * e)
+    a_c = np.sum(xc * e)
+    a_s = np.sum(xs * e)
     return {"frequency_hz": f, "phase_deg": float(np.degrees(np.angle(a_c * np.conj(a_s))))}
 
 
@@ -542,8 +547,24 @@ class _Run:
         out["expected_frequency_hz"] = geo_f
         for k in ("ren", "before", "optics", "full"):
             x = self.traj[k]
-            out[k] = dominant_frequency(ts["t"], x[:, 0] - x[:, 1], x[:, 2] - x[:, 3])
+            # the mask's passband lies near geo_f: drift below geo_f / 3 is not searched
+            out[k] = dominant_frequency(
+                ts["t"], x[:, 0] - x[:, 1], x[:, 2] - x[:, 3], min_abs_hz=geo_f / 3
+            )
         fr = out["ren"]["frequency_hz"]
+        # what the renders' Monte Carlo noise alone does to the estimate: the full model's
+        # noise-free series plus Gaussian noise of the renders' standard errors, 64 draws
+        rng = np.random.default_rng(self.seed + 9)
+        x = self.traj["full"]
+        draws = []
+        for _ in range(64):
+            xn = x + rng.standard_normal(x.shape) * ts["stderr"]
+            draws.append(
+                dominant_frequency(
+                    ts["t"], xn[:, 0] - xn[:, 1], xn[:, 2] - xn[:, 3], min_abs_hz=geo_f / 3
+                )["frequency_hz"]
+            )
+        out["ren"]["frequency_mc_rel_std"] = float(np.std(draws) / abs(np.mean(draws)))
         for k in ("before", "optics", "full"):
             out[k]["frequency_rel_error"] = abs(out[k]["frequency_hz"] / fr - 1)
             dp = (out[k]["phase_deg"] - out["ren"]["phase_deg"] + 180) % 360 - 180

@@ -289,7 +289,10 @@ def write_report(run, cal) -> tuple[dict, Path]:
             f"Straight run at {t['speed_m_s']} m/s, h = {t['h_m'] * 100:g} cm, "
             f"{t['steps']} steps at 250 Hz, {t['light']} light. Geometric expectation "
             f"{t['expected_frequency_hz']:.3f} Hz; rendered "
-            f"{t['ren']['frequency_hz']:.3f} Hz, cos-sin phase {t['ren']['phase_deg']:.1f} deg.",
+            f"{t['ren']['frequency_hz']:.3f} Hz, cos-sin phase {t['ren']['phase_deg']:.1f} deg. "
+            "The renders' Monte Carlo noise alone moves the frequency estimate by "
+            f"{_pct(t['ren'].get('frequency_mc_rel_std', float('nan')))} (1 sigma: the full "
+            "model's series with noise of the renders' standard errors, 64 draws).",
             "",
             "| model | frequency, Hz | rel. error | phase error, deg | rel. RMS detectors |",
             "|---|---:|---:|---:|---:|",
