@@ -271,3 +271,29 @@ def test_dominant_frequency_ignores_drift_and_keeps_sign_and_phase():
         assert abs(abs(r["phase_deg"]) - 90.0) < 2.0
         naive = dominant_frequency(t, sc, ss)
         assert abs(naive["frequency_hz"]) < 5.0
+
+
+def test_periodic_sums_over_a_window_wider_than_the_texture():
+    """A texture narrower than the sensor's ground window: its repeats are the same ground as
+    the texture tiled 2 x 2, so weighted sums agree; per-texel use stays an error."""
+    from optics.textures import Texture
+
+    rng = np.random.default_rng(5)
+    small = rng.uniform(0.1, 0.9, (40, 40))
+    ps = 4e-3  # 0.16 m period, under the ~0.2 m window at 6 cm
+    hs = Housing()
+    pose = (0.013, -0.007, 0.4, 0.06)
+    radius = window_radius(G, hs, pose[3])
+    with pytest.raises(ValueError, match="smaller than the sensor's ground window"):
+        texel_window(small.shape, ps, pose, G, radius)
+    wm = WeightModel(G, Mask(), hs)
+    sums = []
+    # textures are centred on the world origin: the 2 x 2 tiling shifted by half its size
+    for img in (small, np.roll(np.tile(small, (2, 2)), (20, 20), axis=(0, 1))):
+        tex = Texture(img, ps, name="t")
+        win = texel_window(img.shape, ps, pose, G, radius, periodic_sums=True)
+        with torch.no_grad():
+            own, xt = wm.weights(win.gx, win.gy, pose[3], texel_area_m2=ps**2)
+            alb = torch.as_tensor(win.take(tex.image.astype(float)))
+            sums.append(((own + xt) * alb).sum((1, 2)))
+    torch.testing.assert_close(sums[0], sums[1], rtol=1e-12, atol=0)

@@ -94,11 +94,18 @@ def texel_window(
     pose,
     geometry: SensorGeometry,
     radius_m: float,
+    *,
+    periodic_sums: bool = False,
 ) -> TexelWindow:
     """Texels within ``radius_m`` (square) of the sensor centre for ``pose`` (x, y, yaw, h).
 
     Texel [i, j] of an (H, W) texture lies at world x = (j + 1/2 - W/2) ps,
     y = (H/2 - 1/2 - i) ps (optics.textures placement, also the renderer's).
+
+    A window wider than the texture's period repeats texels at different world positions.
+    That is right for sums over the ground (signals: the ground is periodic in the render
+    too), so ``periodic_sums=True`` allows it; per-texel kernels (a texel's dE/d albedo) would
+    have to fold the repeats, so by default it is an error.
     """
     h_t, w_t = shape
     ps = float(pixel_size_m)
@@ -111,7 +118,7 @@ def texel_window(
     i1 = math.ceil(h_t / 2 - 0.5 - (oy - radius_m) / ps)
     cols = np.arange(j0, j1 + 1)
     rows = np.arange(i0, i1 + 1)
-    if len(cols) >= w_t or len(rows) >= h_t:
+    if not periodic_sums and (len(cols) >= w_t or len(rows) >= h_t):
         raise ValueError(
             f"texture period ({w_t} x {h_t} texels of {ps} m) is smaller than the sensor's "
             f"ground window ({2 * radius_m:.3f} m): use a larger texture or coarser texels"

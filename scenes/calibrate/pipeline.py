@@ -458,7 +458,9 @@ class _Run:
         cfg = cfg or light_config(light)
         wm = self.wm(cfg, mask)
         radius = window_radius(self.geometry, cfg.housing, pose[3])
-        win = texel_window(tex.shape, tex.pixel_size_m, pose, self.geometry, radius)
+        win = texel_window(
+            tex.shape, tex.pixel_size_m, pose, self.geometry, radius, periodic_sums=True
+        )
         ctx = torch.enable_grad() if grad else torch.no_grad()
         with ctx:
             own, xt = wm.weights(
