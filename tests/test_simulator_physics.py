@@ -242,3 +242,27 @@ def test_electronics_noise_quantisation_and_saturation():
     y = torch.tensor([5.0], requires_grad=True)
     apply_electronics(y, Electronics(gain_v=1.0, read_noise=False, quantisation=False)).backward()
     assert float(y.grad) == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize("depth_m", [0.0, 0.045], ids=["no-shield", "shield"])
+def test_crosstalk_over_uniform_ground_is_the_integral_of_the_neighbours_weights(depth_m):
+    """Uniform ground and light: each path's signal with crosstalk weight c is own + c xt,
+    linear in c, and equals the pixel sum over all four films of D Omega(m - q_k) V M_j
+    (``uniform_ground_signal``); without a shield the whole plate's films are seen."""
+    geo = SensorGeometry()
+    rho = 0.4
+    tex = Texture(np.full((64, 64), rho, dtype=np.float32))
+    traj = straight_run(0.1, 0.004, RATE, geo.h_nom_m)
+    for path, tol in (("fast", 2e-3), ("reference", 5e-3)):
+        sig = {}
+        for c in (0.5, 1.0):
+            opt = OpticsSettings(crosstalk=c, shield_depth_m=depth_m, view_resolution=96)
+            sig[c] = run(traj, tex, Mask(), geo, path=path, optics=opt).optical[0].mean(0)
+            want = uniform_ground_signal(Mask(), geo, rho, opt, n=768).detach()
+            torch.testing.assert_close(sig[c], want, rtol=tol, atol=0)
+        own = 2 * sig[0.5] - sig[1.0]  # own + 0.5 xt and own + xt
+        xt = sig[1.0] - own
+        plain = run(traj, tex, Mask(), geo, path=path).optical[0].mean(0)
+        if depth_m == 0.0:  # no visibility cut: the own film's signal is the idealised one
+            torch.testing.assert_close(own, plain, rtol=tol, atol=0)
+        assert bool((xt > 0.05 * own).all()), xt / own
