@@ -9,6 +9,7 @@ to the mask parameters, and simulated windows/s next to TCN training steps/s at 
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import time
 from dataclasses import replace
@@ -48,14 +49,18 @@ def _sync() -> None:
         torch.cuda.synchronize()
 
 
-def timed(fn, repeat: int = 1) -> float:
-    fn()  # warm-up (caches, allocator)
-    _sync()
-    t0 = time.perf_counter()
+def timed(fn, repeat: int = 3) -> float:
+    """Best of ``repeat`` runs after a warm-up (caches, allocator), s: shared cores make
+    single runs vary by 2x, and the minimum is the run least disturbed."""
+    fn()
+    best = math.inf
     for _ in range(repeat):
+        _sync()
+        t0 = time.perf_counter()
         fn()
-    _sync()
-    return (time.perf_counter() - t0) / repeat
+        _sync()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def main() -> None:

@@ -111,7 +111,7 @@ class OpticsSettings:
     view_resolution: int = 128
     fast_resolution: int = 64
     profile_samples: int = 2048
-    time_chunk: int = 200
+    time_chunk: int = 25
     precision: str = "float32"
     crosstalk: float = 0.0
     shield_half_side_m: float = 0.045
@@ -459,6 +459,7 @@ def _sample_grid(
     scale: torch.Tensor,
     yaw: torch.Tensor,
     origin: torch.Tensor,
+    buffer: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Raster samples on a regular sensor-frame grid: world = origin + R(yaw) scale (x_j, y_i).
 
@@ -481,7 +482,16 @@ def _sample_grid(
     ).float()
     cols = xs.float()[None, None, :, None] * col[:, :, None, :]  # (B, t, nx, 2)
     rows = ys.float()[None, None, :, None] * row[:, :, None, :] + off[:, :, None, :]
-    grid = rows[:, :, :, None, :] + cols[:, :, None, :, :]  # (B, t, ny, nx, 2)
+    shape = (b, t, ys.numel(), xs.numel(), 2)
+    if buffer is not None and buffer.numel() >= math.prod(shape):
+        # a reused buffer: a fresh ~100 MB grid per chunk costs more in page faults than the sum
+        grid = torch.add(
+            rows[:, :, :, None, :],
+            cols[:, :, None, :, :],
+            out=buffer[: math.prod(shape)].view(shape),
+        )
+    else:
+        grid = rows[:, :, :, None, :] + cols[:, :, None, :, :]  # (B, t, ny, nx, 2)
     nx, ny = xs.numel(), ys.numel()
     out = F.grid_sample(
         raster.image,
@@ -824,9 +834,13 @@ class _HeightGrid:
     def lerp(self, table: torch.Tensor, sl: slice) -> torch.Tensor:
         """table (K, ...) -> (B, t, ...) interpolated at the samples of time slice sl."""
         idx, w = self.index[:, sl], self.weight[:, sl]
-        pairs = torch.stack([table[:-1], table[1:]], 1)[idx]  # one gather for both nodes
         w = w.view(*w.shape, *[1] * (table.ndim - 1)).to(table.dtype)
-        return torch.lerp(pairs[:, :, 0], pairs[:, :, 1], w)
+        if table.requires_grad:
+            pairs = torch.stack([table[:-1], table[1:]], 1)[idx]  # one gather for both nodes
+            return torch.lerp(pairs[:, :, 0], pairs[:, :, 1], w)
+        # no gradient (prepare): value + w * slope, two gathers and one fused multiply-add
+        slope = table[1:] - table[:-1]
+        return torch.addcmul(table[:-1][idx], slope[idx], w)
 
 
 @dataclass(frozen=True)
@@ -1018,12 +1032,13 @@ def prepare(
         sn = ((f + hg.h) / f)[:, None, None]
         sky = illumination.sky_fraction(gx_row * sn, gy_col * sn, hg.h[:, None, None], f)
         sky = sky.float()
+    grid_buf = torch.empty(bsz * min(t_len, optics.time_chunk) * ng * ng * 2, device=g.device)
     with torch.no_grad():
         for t0 in range(0, t_len, optics.time_chunk):
             sl = slice(t0, min(t_len, t0 + optics.time_chunk))
             p = poses[:, sl]
             sc = (f + p[..., 4]) / f  # (B, t)
-            samp = _sample_grid(raster, g, g, sc, p[..., 3], centres[:, sl])
+            samp = _sample_grid(raster, g, g, sc, p[..., 3], centres[:, sl], grid_buf)
             if not illumination.uniform:
                 e = illumination.ambient * (1.0 if sky is None else hg.lerp(sky, sl))
                 if illumination.led_irradiance > 0:

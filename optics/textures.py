@@ -156,9 +156,7 @@ class Texture(Ground):
         # y = (h/2 - r - 0.5) ps)
         col = xs / self.pixel_size_m + w / 2 - 0.5
         row = h / 2 - 0.5 - ys / self.pixel_size_m
-        rr, cc = np.meshgrid(row, col, indexing="ij")
-        out = ndimage.map_coordinates(img, [rr, cc], order=1, mode="grid-wrap")
-        return out.astype(np.float32)
+        return _bilinear_wrap(img, row, col)
 
     def with_pixel_size(self, pixel_size_m: float) -> Texture:
         return Texture(self.image, pixel_size_m, self.name, self.label)
@@ -215,6 +213,22 @@ class TileMosaic(Ground):
                     lx0, ly0, len(cols), len(rows), pitch_m, band_limit_cpm
                 )
         return out
+
+
+def _bilinear_wrap(img: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """(len(row), len(col)) bilinear samples of a periodic image at the pixel-centre
+    coordinates row x col (a regular, axis-aligned grid): separable, rows then columns.
+    Equal to ``ndimage.map_coordinates(img, meshgrid(row, col), order=1, mode="grid-wrap")``
+    and about 10x faster (tests/test_optics_io.py compares them)."""
+    h, w = img.shape
+    r0 = np.floor(row)
+    fr = (row - r0).astype(np.float32)[:, None]
+    r0 = r0.astype(np.int64) % h
+    tmp = img[r0] * (1 - fr) + img[(r0 + 1) % h] * fr  # (ny, w)
+    c0 = np.floor(col)
+    fc = (col - c0).astype(np.float32)[None, :]
+    c0 = c0.astype(np.int64) % w
+    return (tmp[:, c0] * (1 - fc) + tmp[:, (c0 + 1) % w] * fc).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------- loading

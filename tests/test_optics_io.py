@@ -118,6 +118,22 @@ def test_raster_is_band_limited_and_tiles():
     )
 
 
+def test_separable_raster_equals_scipy_map_coordinates():
+    """The raster's separable bilinear lookup against scipy's general one (periodic), at
+    coordinates that wrap on both sides, with fractional and negative offsets."""
+    from scipy import ndimage
+
+    from optics.textures import _bilinear_wrap
+
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 1, (37, 53)).astype(np.float32)
+    row = np.linspace(-41.3, 80.7, 97)
+    col = -17.25 + 0.61 * np.arange(211)
+    rr, cc = np.meshgrid(row, col, indexing="ij")
+    want = ndimage.map_coordinates(img, [rr, cc], order=1, mode="grid-wrap")
+    np.testing.assert_allclose(_bilinear_wrap(img, row, col), want, rtol=0, atol=2e-6)
+
+
 def test_mosaic_is_reproducible_and_uses_every_texture():
     ts = [
         Texture(np.full((16, 16), v, dtype=np.float32), 1e-3, name=str(v)) for v in (0.2, 0.5, 0.8)
