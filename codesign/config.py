@@ -438,6 +438,42 @@ def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     return Config(**kw)
 
 
+def with_calibration(cfg: Config, calibration, light: str) -> Config:
+    """``cfg`` with a calibration applied for one light: the effective photodiode side
+    ([geometry]), the directional exponent and crosstalk ([optics]), the gain
+    ([electronics]) and the light ([illumination]). The values land in the config itself, so
+    the run folder's ``config.toml`` reproduces the run without the calibration file.
+
+    Args:
+        calibration: a :class:`optics.calibration.Calibration` or a path to its TOML.
+        light: ``ambient``, ``led`` or ``daylight`` (one the calibration fitted).
+    """
+    from optics.calibration import (
+        Calibration,
+        apply_calibration,
+        calibrated_geometry,
+        load_calibration,
+    )
+
+    cal = calibration if isinstance(calibration, Calibration) else load_calibration(calibration)
+    h_cfg, h_cal = cfg.geometry.h_nom_m, cal.h_nom_m
+    if abs(h_cfg - h_cal) > 1e-9:
+        raise ConfigError(
+            f"calibration {cal.source!r} was made for h_nom_m = {h_cal!r}, the config "
+            f"{cfg.name!r} has [geometry] h_nom_m = {h_cfg!r}: the LED and shield geometry "
+            "would not carry over; calibrate at this height"
+        )
+    optics, electronics, illumination = apply_calibration(
+        cal, light, optics=cfg.optics, electronics=cfg.electronics
+    )
+    return cfg.replace(
+        geometry=calibrated_geometry(cal, cfg.geometry),
+        optics=optics,
+        electronics=electronics,
+        illumination=illumination,
+    )
+
+
 def loads_config(text: str, source: str = "<string>") -> Config:
     try:
         data = tomllib.loads(text)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .config import load_config
+from .config import load_config, with_calibration
 
 
 def _load(args) -> object:
@@ -22,6 +22,9 @@ def _load(args) -> object:
         if args.epochs < 1:
             raise ValueError(f"--epochs must be >= 1, got {args.epochs}")
         cfg = cfg.with_section("train", epochs=args.epochs)
+    if args.calibration is not None:
+        cfg = with_calibration(cfg, args.calibration, args.light)
+        print(f"calibration {args.calibration} applied for the {args.light} light")
     return cfg
 
 
@@ -37,6 +40,18 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="auto, cpu, cuda or cuda:N (default: the config's)")
     p.add_argument("--epochs", type=int, help="override [train] epochs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        help="calibration.toml from mvio calibrate: train on the calibrated simulator "
+        "(photodiode side, exponent, crosstalk, gain and light written into the run's config)",
+    )
+    p.add_argument(
+        "--light",
+        default="daylight",
+        choices=("ambient", "led", "daylight"),
+        help="which calibrated light (with --calibration; default daylight)",
+    )
 
 
 def _train(args) -> int:

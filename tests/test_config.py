@@ -1,3 +1,5 @@
+import math
+
 import pytest
 
 from codesign.config import (
@@ -80,3 +82,51 @@ def test_scale_multiplies_window_counts():
     assert r.scale == 1.0
     tiny = cfg.replace(scale=0.001).resolved()
     assert tiny.data.n_val_windows == 4 and tiny.data.n_trajectories == 3
+
+
+def test_calibration_lands_in_the_config_and_its_file():
+    """A calibration applied to a config: every calibrated field lands in the config, the
+    run's config.toml keeps it (no need for the calibration file), and bad uses are named."""
+    from codesign.config import ConfigError, loads_config, with_calibration
+    from optics.calibration import Calibration, LightCalibration
+
+    cal = Calibration(
+        directional_exponent=1.07,
+        photodiode_side_m=0.91e-3,
+        lights={
+            "daylight": LightCalibration(
+                reference_irradiance_w_m2=100.0,
+                shadow_half_side_m=0.045,
+                shadow_depth_m=0.045,
+                crosstalk=0.97,
+            )
+        },
+        shield_half_side_m=0.045,
+        shield_depth_m=0.045,
+        h_nom_m=0.06,
+    )
+    base = load_config("quick")
+    c = with_calibration(base, cal, "daylight")
+    assert c.geometry.photodiode_side_m == 0.91e-3
+    assert (c.optics.directional_exponent, c.optics.crosstalk) == (1.07, 0.97)
+    assert c.electronics.gain_v == pytest.approx(100.0 / math.pi)  # 1 V per W/m^2 x E_ref/pi
+    assert c.illumination.shadow_half_side_m == 0.045 and not c.illumination.uniform
+    # everything else is the config's own
+    assert c.data == base.data and c.train == base.train and c.mask == base.mask
+    back = loads_config(c.dumps(), "run/config.toml")
+    assert back == c
+    with pytest.raises(Exception, match="no light 'led'"):
+        with_calibration(base, cal, "led")
+    with pytest.raises(ConfigError, match="h_nom_m = 0.06.*0.2"):
+        with_calibration(load_config("paper-sim"), cal, "daylight")
+
+
+def test_train_cli_names_a_missing_calibration(tmp_path, capsys):
+    from codesign.cli import main
+
+    rc = main(
+        ["train", "--config", "quick", "--out", str(tmp_path / "run"), "--calibration", "nope.toml"]
+    )
+    assert rc == 2
+    assert "calibration file not found: 'nope.toml'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
