@@ -244,10 +244,12 @@ def write_report(run, cal) -> tuple[dict, Path]:
         "",
         "## Validation signals (textures and poses not in the fit)",
         "",
-        "*before*: nominal physics (n = 1, nominal blur, nominal light, no crosstalk); "
-        "*after (optics)*: `optics.simulate` with `calibration.toml` (what training uses); "
-        "*after (full)*: plus the crosstalk term and the scene's illumination (tilted LED, "
-        "shadowed daylight).",
+        "*before*: the idealised simulator, unfitted (n = 1, nominal blur, no crosstalk, "
+        "unshadowed daylight, a downward point LED); "
+        "*after (optics)*: `optics.simulate` with `calibration.toml` (crosstalk, shield, "
+        "shadowed daylight, tilted LED; what training uses with `--calibration`); "
+        "*after (full)*: the weight-map model, an independent implementation of the same "
+        "terms on the render's texel grid with the scene's own light.",
         "",
         "Relative RMS error = RMS(simulated - rendered) / RMS(rendered); *beyond noise* "
         "removes the renders' own Monte Carlo variance: sqrt(err^2 - noise^2).",
