@@ -29,7 +29,6 @@ The decoder input is (2, T) = (s_cos, s_sin) in volts, each made zero-mean per w
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -295,28 +294,12 @@ class PreparedSet:
         return int(self.all.profiles.numel() * self.all.profiles.element_size())
 
 
-def _pad_columns(p: torch.Tensor, nx: int) -> torch.Tensor:
-    extra = nx - p.shape[-1]
-    if extra == 0:
-        return p
-    return torch.nn.functional.pad(p, (extra // 2, extra - extra // 2))
-
-
 def concat_views(views: list[PreparedViews]) -> PreparedViews:
     """Concatenate prepared views, padding narrower (nested) ground grids with zeros."""
-    widest = max((v.grid_x for v in views), key=lambda g: g.numel())
-    for v in views:
-        off = (widest.numel() - v.grid_x.numel()) // 2
-        if not torch.allclose(widest[off : off + v.grid_x.numel()], v.grid_x):
-            raise DataError("prepared ground grids of two chunks are not nested")
-    nx = widest.numel()
-    return dataclasses.replace(
-        views[0],
-        profiles=torch.cat([_pad_columns(v.profiles, nx) for v in views]),
-        h_m=torch.cat([v.h_m for v in views]),
-        t_s=torch.cat([v.t_s for v in views]),
-        grid_x=widest,
-    )
+    try:
+        return PreparedViews.concat(views)
+    except ValueError as e:
+        raise DataError(f"cannot concatenate prepared chunks: {e}") from e
 
 
 def prepare_windows(

@@ -902,28 +902,39 @@ class PreparedViews:
 
     @classmethod
     def concat(cls, views: Sequence[PreparedViews]) -> PreparedViews:
+        """One set from several; ground grids differ only in extent (a batch's grid covers
+        its lowest height) and are nested, so narrower profiles are padded with zero columns
+        (no weight lies outside a batch's own grid)."""
         if not views:
             raise SettingsError("nothing to concatenate")
         v0 = views[0]
-        for v in views[1:]:
+        widest = max((v.grid_x for v in views), key=lambda g: g.numel())
+        for v in views:
             same = (
                 v.geometry == v0.geometry
                 and v.band_count == v0.band_count
                 and v.mask_kind == v0.mask_kind
                 and v.blur == v0.blur
                 and v.crosstalk == v0.crosstalk
-                and v.grid_x.shape == v0.grid_x.shape
-                and torch.equal(v.grid_x, v0.grid_x)
+                and v.profiles.shape[2:-1] == v0.profiles.shape[2:-1]
             )
-            if not same:
+            off = (widest.numel() - v.grid_x.numel()) // 2
+            nested = torch.allclose(widest[off : off + v.grid_x.numel()], v.grid_x)
+            if not (same and nested):
                 raise SettingsError(
-                    "prepared views differ in geometry, settings, mask kind or ground grid "
-                    "(heights below h_nom / 2 widen the grid); prepare them together"
+                    "prepared views differ in geometry, settings or mask kind, or their ground "
+                    "grids are not nested (another fast_resolution); prepare them alike"
                 )
+        nx = widest.numel()
+
+        def pad(p):
+            extra = nx - p.shape[-1]
+            return p if extra == 0 else F.pad(p, (extra // 2, extra - extra // 2))
+
         return cls(
-            torch.cat([v.profiles for v in views]),
+            torch.cat([pad(v.profiles) for v in views]),
             torch.cat([v.h_m for v in views]),
-            v0.grid_x,
+            widest,
             torch.cat([v.t_s for v in views]),
             v0.geometry,
             v0.band_count,
@@ -963,9 +974,8 @@ def prepare(
     f = geometry.mask_distance_m
     h = poses[..., 4]
     s_min = float((f + h.min()) / f)
-    # the grid covers every height down to h_nom / 2, so batches share it (concat)
-    s_grid = min(s_min, (f + 0.5 * geometry.h_nom_m) / f)
-    g, pitch = _fast_grid(geometry, optics, s_grid, poses.device)
+    # the grid covers the batch's lowest height (grids of other batches are nested: concat)
+    g, pitch = _fast_grid(geometry, optics, s_min, poses.device)
     ng = g.numel()
     centres = sensor_origin_world(poses, geometry)
     ref_pitch = geometry.mask_side_m / optics.view_resolution

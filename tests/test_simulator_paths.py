@@ -259,3 +259,23 @@ def test_bad_settings(kw, match):
         OpticsSettings(**kw)
     with pytest.raises(SettingsError, match="gain_v"):
         Electronics(gain_v=0)
+
+
+def test_prepared_views_of_different_heights_concatenate():
+    """A batch's ground grid covers its own lowest height, so batches at other heights have
+    other (nested) grids; concatenated views give each window exactly its own signals."""
+    from optics.simulator import PreparedViews, prepare, signals_from_prepared
+
+    geo = SensorGeometry()
+    tex = builtin_texture("gravel")
+    m = Mask(MaskParams(xi0=6.5, sigma=1.2, alpha=0.8))
+    low, high = curvy_run(30, h_nom=0.04), curvy_run(30, h_nom=0.07)
+    pl, ph = prepare(low, tex, m, geo), prepare(high, tex, m, geo)
+    assert pl.grid_x.numel() > ph.grid_x.numel()  # lower: wider footprint parallax
+    both = PreparedViews.concat([ph, pl])
+    with torch.no_grad():
+        s = signals_from_prepared(both, m)
+        torch.testing.assert_close(s[0], signals_from_prepared(ph, m)[0], rtol=1e-6, atol=0)
+        torch.testing.assert_close(s[1], signals_from_prepared(pl, m)[0], rtol=1e-6, atol=0)
+    with pytest.raises(SettingsError, match="not nested"):
+        PreparedViews.concat([ph, prepare(high, tex, m, geo, OpticsSettings(fast_resolution=48))])
