@@ -1236,3 +1236,13 @@ def uniform_ground_signal(
             tot = tot + (1.0 if j == k else optics.crosstalk) * (img[j] * dw).sum()
         out.append(tot)
     return albedo * torch.stack(out)
+
+
+# ------------------------------------------------------------ weight-map primitives
+# The pieces both paths are made of, for code that builds a detector's weight map over the
+# ground itself (scenes.calibrate's per-texel model): the same functions, public names.
+detector_weight = _detector_weight  # D(theta) Omega at mask points relative to a photodiode
+band_weights_y = _band_weights_y  # box-blurred band indicators along y
+BlurredProfiles = _ProfileTable  # exactly box-blurred band profiles along x
+shield_visibility = _shield_visibility  # one axis of the shield's visibility
+visibility_blur = _visibility_blur  # the width over which the shield's edge fades

@@ -5,7 +5,7 @@ map over the ground: detector k's irradiance is E_k = (1/pi) sum_g E_ground(g) w
 w_k(g) = [b * M](m) D Omega(m - q_k) (f/(f+h))^2 dA_g, with m = q_k + (g - q_k) f/(f+h) the
 mask-plane crossing of the ray from photodiode k's centre q_k to ground point g. Every factor
 is optics' own code: the blurred mask is the fast path's box-blurred band profiles
-(``_ProfileTable``, ``_band_weights_y``), D Omega is ``_detector_weight``; nothing is derived
+(``BlurredProfiles``, ``band_weights_y``), D Omega is ``detector_weight``; nothing is derived
 twice (``tests/test_calibration_model.py`` checks sum(w A) against ``optics.simulate``).
 
 What the simulator leaves out and this module adds (for calibration and the report):
@@ -34,13 +34,13 @@ import torch.nn.functional as F
 from optics.geometry import SensorGeometry
 from optics.masks import Mask
 from optics.simulator import (
+    BlurredProfiles,
     Illumination,
     OpticsSettings,
-    _band_weights_y,
-    _detector_weight,
-    _ProfileTable,
-    _shield_visibility,
-    _visibility_blur,
+    band_weights_y,
+    detector_weight,
+    shield_visibility,
+    visibility_blur,
 )
 
 from ..config import Housing, Led
@@ -168,7 +168,7 @@ class WeightModel:
         self._pad = 4 * geometry.photodiode_side_m + geometry.pitch_m
 
     def _table(self):
-        return _ProfileTable(self.mask, self.geometry, self.profile_samples, self._pad)
+        return BlurredProfiles(self.mask, self.geometry, self.profile_samples, self._pad)
 
     def film_images(self, width: torch.Tensor, step: float | None = None):
         """(4, n, n) box-blurred film transmittance on a fine mask-plane grid (rows along +y),
@@ -180,7 +180,7 @@ class WeightModel:
         c = -half + step * torch.arange(n, dtype=torch.float64)
         table = self._table()
         prof = table.blurred(c.expand(4, n), width)  # (4, R, n) along x
-        beta = _band_weights_y(c.expand(4, n), self.mask.band_edges(g), width)  # (4, R, n)
+        beta = band_weights_y(c.expand(4, n), self.mask.band_edges(g), width)  # (4, R, n)
         return torch.einsum("krx,kry->kyx", prof, beta), -half, step
 
     def shield_settings(self) -> OpticsSettings:
@@ -195,10 +195,10 @@ class WeightModel:
         the edge is averaged)."""
         g = self.geometry
         opt = self.shield_settings()
-        w = _visibility_blur(g, opt, cell_m, h)
+        w = visibility_blur(g, opt, cell_m, h)
         q = g.photodiode_xy_m
-        vx = _shield_visibility(mx - q[k, 0], float(q[k, 0]), g, opt, w)
-        return vx * _shield_visibility(my - q[k, 1], float(q[k, 1]), g, opt, w)
+        vx = shield_visibility(mx - q[k, 0], float(q[k, 0]), g, opt, w)
+        return vx * shield_visibility(my - q[k, 1], float(q[k, 1]), g, opt, w)
 
     def weights(
         self,
@@ -251,7 +251,7 @@ class WeightModel:
                 padding_mode="zeros",
                 align_corners=True,
             )[:, 0, 0]  # (F, N)
-            dw = _detector_weight(mx - pd[k, 0], my - pd[k, 1], f, area, opt)
+            dw = detector_weight(mx - pd[k, 0], my - pd[k, 1], f, area, opt)
             if with_xt:
                 own.append(tr[k] * dw)
                 vis = self.visibility(k, mx, my, h, math.sqrt(texel_area_m2) * s)
