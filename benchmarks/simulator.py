@@ -3,7 +3,8 @@
 Prints detector-samples per second for each path and their ratio, the cost of a backward pass
 to the mask parameters, and simulated windows/s next to TCN training steps/s at batch 32.
 
-    .venv/bin/python benchmarks/simulator.py [--windows 4] [--ref-windows 1] [--device cuda]
+    .venv/bin/python benchmarks/simulator.py [--windows 8] [--ref-windows 1] [--repeat 5]
+        [--device cuda]
 """
 
 from __future__ import annotations
@@ -63,11 +64,37 @@ def timed(fn, repeat: int = 3) -> float:
     return best
 
 
+def timed_pair(fa, fb, repeat: int) -> tuple[float, float, list[float]]:
+    """Best times of fa and fb run alternately (after a warm-up of each), and the ratio
+    t_b / t_a of every alternate pair: the host's load drifts over a minute, so a ratio of
+    runs taken back to back is the fair one, and their spread shows the noise."""
+    fa()
+    fb()
+    ta, tb, ratios = [], [], []
+    for _ in range(repeat):
+        pair = []
+        for fn in (fa, fb):
+            _sync()
+            t0 = time.perf_counter()
+            fn()
+            _sync()
+            pair.append(time.perf_counter() - t0)
+        ta.append(pair[0])
+        tb.append(pair[1])
+        ratios.append(pair[1] / pair[0])
+    return min(ta), min(tb), ratios
+
+
+def _spread(r: list[float]) -> str:
+    return f"min {r[0]:.1f}x, median {r[len(r) // 2]:.1f}x, max {r[-1]:.1f}x ({len(r)} pairs)"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--windows", type=int, default=8, help="windows for the fast path")
     ap.add_argument("--ref-windows", type=int, default=1, help="windows for the reference")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    ap.add_argument("--repeat", type=int, default=5, help="alternate timed pairs per path")
     ap.add_argument("--device", default="cpu", help="torch device for mask, poses and TCN")
     args = ap.parse_args()
     dev = torch.device(args.device)
@@ -80,20 +107,26 @@ def main() -> None:
     pf = windows(args.windows, geo).to(dev)
     pr = pf[: args.ref_windows]
 
-    t_fast = timed(lambda: simulate(pf, tex, mask, geo, optics=opt, electronics=el))
-    t_ref = timed(
-        lambda: simulate(pr, tex, mask, geo, optics=opt, electronics=el, path="reference")
+    n_f, n_r = pf.shape[0], pr.shape[0]
+    t_fast, t_ref, r_fwd = timed_pair(
+        lambda: simulate(pf, tex, mask, geo, optics=opt, electronics=el),
+        lambda: simulate(pr, tex, mask, geo, optics=opt, electronics=el, path="reference"),
+        args.repeat,
     )
-    fast_sps = pf.shape[0] * pf.shape[1] * 4 / t_fast
-    ref_sps = pr.shape[0] * pr.shape[1] * 4 / t_ref
+    fast_sps = n_f * pf.shape[1] * 4 / t_fast
+    ref_sps = n_r * pr.shape[1] * 4 / t_ref
 
     def fwd_bwd(path, p):
         mask.zero_grad()
         r = simulate(p, tex, mask, geo, optics=opt, electronics=el, path=path)
         (r.s_cos.pow(2).mean() + r.s_sin.pow(2).mean()).backward()
 
-    tb_fast = timed(lambda: fwd_bwd("fast", pf))
-    tb_ref = timed(lambda: fwd_bwd("reference", pr))
+    tb_fast, tb_ref, r_bwd = timed_pair(
+        lambda: fwd_bwd("fast", pf), lambda: fwd_bwd("reference", pr), args.repeat
+    )
+    # per window: the paths may run different numbers of windows
+    r_fwd = sorted(r * n_f / n_r for r in r_fwd)
+    r_bwd = sorted(r * n_f / n_r for r in r_bwd)
     prep = prepare(pf, tex, mask, geo, opt)
     t_prep = timed(lambda: prepare(pf, tex, mask, geo, opt))
 
@@ -139,11 +172,14 @@ def main() -> None:
         f"reference path : {ref_sps:12.0f} detector-samples/s  "
         f"({pr.shape[0] / t_ref:.3f} windows/s)"
     )
-    print(f"ratio fast/reference (forward): {fast_sps / ref_sps:.1f}x")
     print(
-        f"forward+backward per window: fast {tb_fast / pf.shape[0] * 1e3:.1f} ms, "
-        f"reference {tb_ref / pr.shape[0] * 1e3:.1f} ms, "
-        f"ratio {tb_ref / pr.shape[0] / (tb_fast / pf.shape[0]):.1f}x"
+        f"ratio fast/reference (forward): {fast_sps / ref_sps:.1f}x best/best; "
+        f"alternate pairs {_spread(r_fwd)}"
+    )
+    print(
+        f"forward+backward per window: fast {tb_fast / n_f * 1e3:.1f} ms, "
+        f"reference {tb_ref / n_r * 1e3:.1f} ms, "
+        f"ratio {tb_ref / n_r / (tb_fast / n_f):.1f}x best/best; alternate pairs {_spread(r_bwd)}"
     )
     print(
         f"fast path split: prepare (texture, no grad) {t_prep / pf.shape[0] * 1e3:.1f} ms/window, "

@@ -718,6 +718,13 @@ def _band_weights_y(y: torch.Tensor, edges: torch.Tensor, width: torch.Tensor | 
 
 
 def _fast_grid(geometry: SensorGeometry, opt: OpticsSettings, s_min: float, device=None):
+    """Cell-centred grid (mask-plane units) just covering every detector's weight support.
+
+    A detector's weights are zero beyond own-local |m| = reach + (blur width) / 2, and its
+    own-local frame sits at -p_k / s on the grid, so the support ends at
+    |g| = reach + max|p_k| / s_min + a / 2 (the blur a h / (f + h) < a); points beyond it
+    would only add zeros.
+    """
     w_m, d, f = geometry.mask_side_m, geometry.pitch_m, geometry.mask_distance_m
     pitch = w_m / opt.fast_resolution
     blur_max = geometry.photodiode_side_m
@@ -727,8 +734,8 @@ def _fast_grid(geometry: SensorGeometry, opt: OpticsSettings, s_min: float, devi
         if opt.shield_depth_m > f:
             vis = (opt.shield_half_side_m + d / 2) * f / opt.shield_depth_m
             reach = max(w_m / 2, min(reach, vis + pitch + 0.1 * blur_max))
-    half = reach + d / (2 * s_min) + blur_max + 2 * pitch
-    nh = int(math.ceil(half / pitch))
+    support = reach + float(np.abs(geometry.photodiode_xy_m).max()) / s_min + blur_max / 2
+    nh = int(math.ceil(support / pitch - 0.5))  # the first point left out, (nh + 1/2) pitch
     g = (torch.arange(-nh, nh, dtype=torch.float64, device=device) + 0.5) * pitch
     return g, pitch
 
@@ -838,9 +845,19 @@ class _HeightGrid:
         if table.requires_grad:
             pairs = torch.stack([table[:-1], table[1:]], 1)[idx]  # one gather for both nodes
             return torch.lerp(pairs[:, :, 0], pairs[:, :, 1], w)
-        # no gradient (prepare): value + w * slope, two gathers and one fused multiply-add
-        slope = table[1:] - table[:-1]
-        return torch.addcmul(table[:-1][idx], slope[idx], w)
+        j0, j1 = int(idx.min()), int(idx.max()) + 1
+        if j1 - j0 + 1 > 64:  # heights far apart in one chunk: gather both nodes
+            slope = table[1:] - table[:-1]
+            return torch.addcmul(table[:-1][idx], slope[idx], w)
+        # no gradient (prepare): a hat-function matrix (B t, K') over the chunk's nodes times
+        # the node table, one dense GEMM (4x cheaper than two gathers and a multiply-add)
+        n = j1 - j0 + 1
+        wt = self.weight[:, sl].to(table.dtype).reshape(-1, 1)
+        loc = (idx - j0).reshape(-1, 1)
+        hat = torch.zeros(loc.shape[0], n, dtype=table.dtype, device=table.device)
+        hat.scatter_(1, loc, 1 - wt).scatter_add_(1, loc + 1, wt)
+        out = hat @ table[j0 : j1 + 1].reshape(n, -1)
+        return out.reshape(*idx.shape, *table.shape[1:])
 
 
 @dataclass(frozen=True)
@@ -1064,7 +1081,7 @@ def prepare(
             lhs = hg.lerp(cyq, sl).reshape(bt, -1, ng)
             inner = torch.bmm(lhs, samp.reshape(bt, ng, ng))  # (bt, 4 F R Q, nx)
             inner = inner.reshape(*sc.shape, 4, rf, q_count, ng)
-            profiles[:, sl] = (inner * hg.lerp(u, sl)[:, :, :, None]).sum(dim=4)
+            torch.sum(inner * hg.lerp(u, sl)[:, :, :, None], dim=4, out=profiles[:, sl])
     xt = (
         (optics.crosstalk, optics.shield_half_side_m, optics.shield_depth_m)
         if films > 1

@@ -21,6 +21,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy import ndimage
 
 DEFAULT_PIXEL_SIZE_M = 0.5e-3
@@ -219,16 +220,20 @@ def _bilinear_wrap(img: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndar
     """(len(row), len(col)) bilinear samples of a periodic image at the pixel-centre
     coordinates row x col (a regular, axis-aligned grid): separable, rows then columns.
     Equal to ``ndimage.map_coordinates(img, meshgrid(row, col), order=1, mode="grid-wrap")``
-    and about 10x faster (tests/test_optics_io.py compares them)."""
+    (tests/test_optics_io.py compares them); in torch for its threads and fused lerp."""
     h, w = img.shape
-    r0 = np.floor(row)
-    fr = (row - r0).astype(np.float32)[:, None]
-    r0 = r0.astype(np.int64) % h
-    tmp = img[r0] * (1 - fr) + img[(r0 + 1) % h] * fr  # (ny, w)
-    c0 = np.floor(col)
-    fc = (col - c0).astype(np.float32)[None, :]
-    c0 = c0.astype(np.int64) % w
-    return (tmp[:, c0] * (1 - fc) + tmp[:, (c0 + 1) % w] * fc).astype(np.float32)
+    src = torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32))
+
+    def taps(pos: np.ndarray, n: int):
+        i0 = np.floor(pos)
+        fr = torch.from_numpy((pos - i0).astype(np.float32))
+        i0 = i0.astype(np.int64) % n
+        return torch.from_numpy(i0), torch.from_numpy((i0 + 1) % n), fr
+
+    r0, r1, fr = taps(np.asarray(row, dtype=np.float64), h)
+    c0, c1, fc = taps(np.asarray(col, dtype=np.float64), w)
+    tmp = torch.lerp(src[r0], src[r1], fr[:, None])  # (ny, w)
+    return torch.lerp(tmp[:, c0], tmp[:, c1], fc[None, :]).numpy()
 
 
 # ------------------------------------------------------------------------------- loading
