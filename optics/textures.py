@@ -53,14 +53,18 @@ class Ground(abc.ABC):
     ) -> np.ndarray:
         """(ny, nx) float32 albedo at x = x0 + j pitch, y = y0 + i pitch (row i at increasing y).
 
-        The ground is band-limited to ``band_limit_cpm`` cycles/m first (default: the
-        Nyquist frequency of the pitch, 1 / (2 pitch)), so sampling it does not alias.
+        The ground is band-limited to at most ``band_limit_cpm`` cycles/m first (default:
+        the Nyquist frequency of the pitch, 1 / (2 pitch)), so sampling it does not alias.
         """
 
     @property
     @abc.abstractmethod
     def finest_pixel_m(self) -> float:
         """The finest physical pixel size of the ground's sources, m."""
+
+
+_LIMIT_STEPS = 16  # band-limit lattice steps per octave
+_BLUR_CACHE_BYTES = 1 << 30  # filtered copies kept per texture
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +123,8 @@ class Texture(Ground):
         return float(self.image.mean())
 
     def _prefiltered(self, band_limit_cpm: float) -> np.ndarray:
-        """The image low-passed to ``band_limit_cpm`` (cycles/m), periodic, cached.
+        """The image low-passed to ``band_limit_cpm`` (cycles/m, rounded down by < 4.4 %),
+        periodic, cached.
 
         A radial raised-cosine filter in the Fourier domain of the (periodic) texture: flat
         up to 0.6 of the band limit, zero from the band limit on. A flat pass band keeps the
@@ -129,9 +134,15 @@ class Texture(Ground):
         nyq = 0.5 / self.pixel_size_m
         if band_limit_cpm >= nyq:
             return self.image
-        key = round(band_limit_cpm, 6)
+        # the limit is rounded down onto a lattice 1/16 octave (4.4 %) apart: windows at
+        # continuously varying heights share a few filtered copies instead of one FFT of
+        # the whole texture each, and a lower limit never aliases
+        key = 2.0 ** (math.floor(math.log2(band_limit_cpm) * _LIMIT_STEPS + 1e-9) / _LIMIT_STEPS)
+        band_limit_cpm = key
         cached = self._blur_cache.get(key)
-        if cached is None:
+        if cached is not None:
+            self._blur_cache[key] = self._blur_cache.pop(key)  # most recently used last
+        else:
             h, w = self.image.shape
             fy = np.fft.fftfreq(h, d=self.pixel_size_m)[:, None]
             fx = np.fft.rfftfreq(w, d=self.pixel_size_m)[None, :]
@@ -143,8 +154,11 @@ class Texture(Ground):
             # no clipping: the band-limited texture may ring slightly outside [0, 1], and the
             # simulator must stay linear in the texture
             cached = np.fft.irfft2(spec, s=(h, w)).astype(np.float32)
-            if len(self._blur_cache) > 8:
-                self._blur_cache.clear()
+            # least recently used copies go first, within a byte budget (at least one kept)
+            while self._blur_cache and (
+                sum(a.nbytes for a in self._blur_cache.values()) + cached.nbytes > _BLUR_CACHE_BYTES
+            ):
+                self._blur_cache.pop(next(iter(self._blur_cache)))
             self._blur_cache[key] = cached
         return cached
 

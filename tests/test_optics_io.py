@@ -195,3 +195,28 @@ def test_trajectory_body_speed():
     v, w = tr.body_speed()
     np.testing.assert_allclose(v, 0.2)
     np.testing.assert_allclose(w, 0.0)
+
+
+def test_band_limit_rounds_down_and_filtered_copies_are_shared():
+    """Windows at continuously varying heights ask for continuously varying band limits: they
+    share filtered copies on a 1/16-octave lattice, always at or below the limit asked for
+    (a cosine just above it is gone, one well inside it passes untouched)."""
+    n, k_hi, k_lo = 256, 60, 20  # cycles per texture: on the FFT grid, the filter acts exactly
+    lattice = 2.0 ** (125 / 16)  # cycles/m
+    b = 1.02 * lattice  # a limit 2 % above a lattice point, 2.3 % below the next
+    px = k_hi / (n * 1.001 * b)  # the high cosine sits 0.1 % above the limit
+    x = np.arange(n)
+    img = 0.5 + 0.2 * np.cos(2 * np.pi * k_hi * x / n) + 0.2 * np.cos(2 * np.pi * k_lo * x / n)
+    t = Texture(np.tile(img, (n, 1)).astype(np.float32), px)
+
+    def amplitudes(limit):
+        spec = np.abs(np.fft.rfft(t._prefiltered(float(limit))[0].astype(np.float64)))
+        return spec[k_hi] / (n / 2), spec[k_lo] / (n / 2)
+
+    hi, lo = amplitudes(b)
+    assert hi < 1e-4, hi  # rounded up to the next lattice point, 1.5e-3 would leak
+    assert abs(lo - 0.2) < 1e-4, lo  # k_lo is at 0.33 of the limit: flat pass band
+    for limit in b * np.linspace(0.8, 1.0, 40):
+        assert amplitudes(limit)[0] < 1e-4, limit
+    # 0.8..1.0 spans 0.32 octave: at most 7 lattice points, not 40 FFTs
+    assert len(t._blur_cache) <= 7
