@@ -39,7 +39,7 @@ from optics.io import atomic_write_text
 from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
-from .analytic import AnalyticDecoder
+from .analytic import AnalyticalDecoder
 from .config import Config
 from .train import (
     SplitData,
@@ -151,7 +151,7 @@ def _analytic(cfg: Config, ds: D.Dataset, prep: dict) -> dict:
         opt = D.optical_signals(prep[s], mask, cfg)
         g = torch.Generator().manual_seed(D._seed_of(cfg.seed, 0, "eval"))
         win[s] = D.to_windows(opt, cfg.electronics, generator=g).numpy()
-    dec = AnalyticDecoder.for_mask(FIXED_GABOR.xi0, cfg.geometry)
+    dec = AnalyticalDecoder(FIXED_GABOR.xi0, cfg.geometry)
     dec.calibrate(win["train"], ds.windows["train"].target.numpy())
     pred, _ = dec.predict(win["test"])
     out["test"] = error_stats(pred, ds.windows["test"].target.numpy())

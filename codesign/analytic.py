@@ -1,92 +1,134 @@
-"""The analytical decoder: speed from the phase and frequency of the quadrature signals.
+"""The analytical decoder: speed from the phase rate of the quadrature signals, no network.
 
-No network. With s_cos ~ A cos(2 pi xi v t + theta) and s_sin ~ A sin(...) (the paper's Eq. 4)
-the complex signal z = s_cos + i s_sin rotates at f = xi v, its sense of rotation giving the
-direction. Over the last ``span`` samples of a window the frequency is fitted as the
-amplitude-weighted mean phase increment,
+The paper's baseline. The estimator is ``optics.quadrature``: z = s_cos + i s_sin about the
+centre of its circle turns at direction xi_g v revolutions per second, xi_g the masks' spatial
+frequency projected to the ground at the nominal height. Over the last ``span`` samples,
+omega = arg(sum z[t+1] conj z[t]) (Kay's estimator) and v = omega fs / (2 pi xi_g direction).
 
-    omega = arg( sum_t z[t+1] conj(z[t]) )      (rad / sample; Kay's estimator),
-
-which is the least-squares fit of a linear phase for a constant-amplitude tone and
-automatically down-weights the weak parts of the window. Then
-
-    v = sign * omega * fs / (2 pi xi_ground),   xi_ground = xi0 / (W (f + h_nom) / f)
-
-with xi_ground the mask's spatial frequency projected to the ground at the nominal height
-(``SensorGeometry.ground_frequency_cpm``). Two things are not known from theory alone and are
-*calibrated* on training windows, never on test windows: the sign convention (one bit: which
-sense of rotation is forward for this geometry and detector order) and the fit span (chosen
-among ``SPANS`` by training RMSE). The predicted log-variance is the log of the training
-mean squared error (constant), so the decoder has the same interface as the TCN.
+By default nothing is fitted: direction -1 (this geometry and detector order), the window's
+last 0.1 s (the speed target's span), centre by circle fit. :meth:`AnalyticalDecoder.calibrate`
+chooses direction, span and centre on training windows (never on test windows) by their mean
+squared error; the ablation does that. The predicted variance is that of the phase slope of a
+straight-line fit over the span; a window whose signal does not move beyond its sample-to-
+sample noise is read as standing still. The decoder has the TCN's interface:
+``predict(windows) -> (speed, log-variance)``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from optics.geometry import SensorGeometry
+from optics.quadrature import CENTRES, centred, phase_rate
 
-SPANS = (100, 250, 500, 1000)
-
-
-def phase_rate(windows: np.ndarray, span: int | None = None) -> np.ndarray:
-    """(B,) mean phase increment (rad/sample) of z = s_cos + i s_sin over the last span."""
-    w = np.asarray(windows, dtype=np.float64)
-    if w.ndim != 3 or w.shape[1] != 2:
-        raise ValueError(f"windows must be (B, 2, T), got {w.shape}")
-    if span is not None:
-        w = w[:, :, -int(span) :]
-    z = w[:, 0] - w[:, 0].mean(-1, keepdims=True) + 1j * (w[:, 1] - w[:, 1].mean(-1, keepdims=True))
-    r = np.sum(z[:, 1:] * np.conj(z[:, :-1]), axis=-1)
-    return np.angle(r)
+SPANS = (100, 250, 500, 1000)  # samples the calibration chooses among
 
 
 @dataclass
-class AnalyticDecoder:
-    """Speed from fitted phase rate; ``predict(windows) -> (speed, logvar)``."""
+class AnalyticalDecoder:
+    """Speed from the quadrature phase rate.
 
-    xi_ground_cpm: float
+    Attributes:
+        xi0: the masks' frequency, cycles per mask width W (> 0).
+        geometry: the sensor (h_nom sets the ground frequency).
+        rate_hz: sample rate of the windows, Hz (> 0).
+        span: samples at the window's end the rate is fitted over, >= 2.
+        direction: +-1, the sense of rotation of z for forward motion.
+        centre: ``"circle"`` (Kasa fit over the window) or ``"mean"``.
+        static_sigma_m_s: standard deviation reported for a window read as standing still.
+        sigma_floor_m_s: added in quadrature to every reported standard deviation (no
+            estimate is claimed better than this), m/s.
+    """
+
+    xi0: float = 6.0
+    geometry: SensorGeometry = field(default_factory=SensorGeometry)
     rate_hz: float = 1000.0
-    sign: float = 1.0
-    span: int = 1000
-    logvar: float = 0.0
+    span: int = 100
+    direction: float = -1.0
+    centre: str = "circle"
+    static_sigma_m_s: float = 0.005
+    sigma_floor_m_s: float = 1e-4
 
-    @classmethod
-    def for_mask(cls, xi0: float, geometry: SensorGeometry, rate_hz: float = 1000.0):
-        return cls(geometry.ground_frequency_cpm(float(xi0), geometry.h_nom_m), rate_hz)
+    def __post_init__(self) -> None:
+        if (
+            not (self.xi0 > 0 and self.rate_hz > 0 and self.static_sigma_m_s > 0)
+            or not self.sigma_floor_m_s >= 0
+        ):
+            raise ValueError(
+                f"AnalyticalDecoder needs xi0, rate_hz, static_sigma_m_s > 0 and "
+                f"sigma_floor_m_s >= 0; got {self.xi0!r}, {self.rate_hz!r}, "
+                f"{self.static_sigma_m_s!r}, {self.sigma_floor_m_s!r}"
+            )
+        if int(self.span) < 2 or self.direction not in (-1.0, 1.0) or self.centre not in CENTRES:
+            raise ValueError(
+                f"AnalyticalDecoder: span >= 2, direction +-1, centre in {CENTRES}; got "
+                f"{self.span!r}, {self.direction!r}, {self.centre!r}"
+            )
 
-    def speed(self, windows: np.ndarray, span: int | None = None) -> np.ndarray:
-        span = self.span if span is None else span
-        om = phase_rate(windows, span)
-        return self.sign * om * self.rate_hz / (2 * math.pi * self.xi_ground_cpm)
+    @property
+    def ground_frequency_per_m(self) -> float:
+        """xi_g = xi0 f / (W (f + h_nom)), cycles/m."""
+        return self.geometry.ground_frequency_cpm(self.xi0, self.geometry.h_nom_m)
 
-    def calibrate(self, windows: np.ndarray, target: np.ndarray) -> AnalyticDecoder:
-        """Fix the sign convention and fit span on training windows (in place)."""
-        target = np.asarray(target, dtype=np.float64)
-        t_len = np.asarray(windows).shape[-1]
-        best = None
-        for span in sorted({min(s, t_len) for s in SPANS}):
-            raw = self.speed(windows, span) * self.sign
-            for sign in (1.0, -1.0):
-                mse = float(np.mean((sign * raw - target) ** 2))
-                if best is None or mse < best[0]:
-                    best = (mse, sign, span)
-        mse, self.sign, self.span = best
-        self.logvar = math.log(max(mse, 1e-12))
-        return self
+    def _k(self) -> float:
+        """Phase advance per metre, rad/m."""
+        return 2 * math.pi * self.ground_frequency_per_m * self.direction
+
+    def speed(
+        self, windows: np.ndarray, span: int | None = None, centre: str | None = None
+    ) -> np.ndarray:
+        """(B,) speed, m/s, with this decoder's (or the given) span and centre."""
+        z = centred(windows, centre or self.centre, self.span if span is None else span)
+        return phase_rate(z) * self.rate_hz / self._k()
 
     def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        v = self.speed(windows)
-        return v.astype(np.float64), np.full(v.shape, self.logvar)
+        """(B, 2, T) windows -> (speed (B,) m/s, log-variance (B,))."""
+        w = np.asarray(windows, dtype=np.float64)
+        z = centred(w, self.centre, self.span)
+        speed = phase_rate(z) * self.rate_hz / self._k()
+        # variance of the slope of a straight line through the unwrapped phase
+        n = z.shape[1]
+        ph = np.unwrap(np.angle(z), axis=1)
+        tt = (np.arange(n) - (n - 1) / 2) / self.rate_hz
+        slope = (ph * tt).sum(axis=1) / (tt * tt).sum()
+        resid = ph - ph.mean(axis=1, keepdims=True) - slope[:, None] * tt
+        var_v = (resid**2).sum(axis=1) / max(n - 2, 1) / (tt * tt).sum() / self._k() ** 2
+        var_v = var_v + self.sigma_floor_m_s**2
+        # standing still: the signal does not move beyond its sample-to-sample noise
+        x, y = w[:, 0, -n:], w[:, 1, -n:]
+        noise = np.hypot(np.diff(x, axis=1).std(axis=1), np.diff(y, axis=1).std(axis=1))
+        spread = np.hypot(x.std(axis=1), y.std(axis=1))
+        static = spread < 3.0 * noise / np.sqrt(2.0)
+        speed = np.where(static, 0.0, speed)
+        var_v = np.where(static, self.static_sigma_m_s**2, var_v)
+        return speed, np.clip(np.log(var_v), -20.0, 10.0)
+
+    def calibrate(self, windows: np.ndarray, target: np.ndarray) -> AnalyticalDecoder:
+        """Choose direction, span and centre on training windows by MSE (in place)."""
+        target = np.asarray(target, dtype=np.float64)
+        t_len = np.asarray(windows).shape[-1]
+        if target.shape != (np.asarray(windows).shape[0],):
+            raise ValueError(f"target must be (B,) for the windows, got {target.shape}")
+        best = None
+        for centre in CENTRES:
+            for span in sorted({min(s, t_len - 1) for s in SPANS}):
+                forward = self.speed(windows, span, centre) * self.direction  # direction +1
+                for direction in (-1.0, 1.0):
+                    mse = float(np.mean((forward * direction - target) ** 2))
+                    if best is None or mse < best[0]:
+                        best = (mse, direction, span, centre)
+        _, self.direction, self.span, self.centre = best
+        return self
 
     def to_dict(self) -> dict:
         return {
-            "xi_ground_cpm": self.xi_ground_cpm,
+            "xi0": self.xi0,
+            "xi_ground_cpm": self.ground_frequency_per_m,
             "rate_hz": self.rate_hz,
-            "sign": self.sign,
-            "span": self.span,
-            "logvar": self.logvar,
+            "span": int(self.span),
+            "direction": self.direction,
+            "centre": self.centre,
         }

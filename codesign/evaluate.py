@@ -37,6 +37,7 @@ from optics.io import atomic_write_text, save_npz_atomic
 from optics.trajectory import Trajectory
 
 from . import baselines as bl
+from .analytic import AnalyticalDecoder
 from .metrics import ATE_ALIGN_DEFAULT, evaluate_pair, write_tum
 from .odometry import GyroModel, estimate_gyro_bias, fuse_speed_gyro, pose_at, simulate_gyro
 from .signal_proc import (
@@ -70,64 +71,6 @@ class SpeedDecoder(Protocol):
     def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, 2, 1000) zero-mean windows -> (speed (B,) m/s, log-variance (B,))."""
         ...
-
-
-@dataclass
-class AnalyticalDecoder:
-    """Speed from the quadrature phase: the paper's "analytical decoder" (no learning).
-
-    The phase phi of (s_cos, s_sin) about the centre of its circle advances by -2 pi xi_g per
-    metre travelled, with xi_g = xi0 f / (W (f + h_nom)) the mask's spatial frequency projected
-    on the ground (cycles/m). The circle's centre comes from an algebraic (Kasa) fit over the
-    window (zero-mean windows put it at the origin only after whole cycles); the speed is
-    the phase advance over the window's last 0.1 s (the decoder's target span) divided by
-    -2 pi xi_g 0.1 s, and its variance that of the slope of a straight-line fit to the phase
-    there. A signal that does not move beyond its sample-to-sample noise over the span is
-    read as standing still. Exact on a clean quadrature signal; poor on real textures (the
-    paper's Table I), which the variance partly reflects.
-    """
-
-    xi0: float = 6.0
-    geometry: SensorGeometry = field(default_factory=SensorGeometry)
-    span: int = 100
-    direction: float = -1.0
-    static_sigma_m_s: float = 0.005
-
-    @property
-    def ground_frequency_per_m(self) -> float:
-        g = self.geometry
-        return self.xi0 / (g.mask_side_m * g.magnification(g.h_nom_m))
-
-    def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        w = np.asarray(windows, dtype=np.float64)
-        x, y = w[:, 0], w[:, 1]
-        # Kasa circle fit: x^2 + y^2 + D x + E y + F = 0 (least squares, per window)
-        a = np.stack([x, y, np.ones_like(x)], axis=2)
-        rhs = -(x * x + y * y)
-        ata = np.einsum("bni,bnj->bij", a, a) + 1e-18 * np.eye(3)
-        atb = np.einsum("bni,bn->bi", a, rhs)
-        sol = np.linalg.solve(ata, atb[..., None])[..., 0]
-        cx, cy = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
-        n = self.span + 1
-        zx = x[:, -n:] - cx[:, None]
-        zy = y[:, -n:] - cy[:, None]
-        ph = np.unwrap(np.arctan2(zy, zx), axis=1)
-        k = 2 * np.pi * self.ground_frequency_per_m * self.direction
-        dt = 1e-3
-        speed = (ph[:, -1] - ph[:, 0]) / (k * (n - 1) * dt)
-        tt = (np.arange(n) - (n - 1) / 2) * dt
-        slope = (ph * tt).sum(axis=1) / (tt * tt).sum()
-        resid = ph - ph.mean(axis=1, keepdims=True) - slope[:, None] * tt
-        var_v = (resid**2).sum(axis=1) / max(n - 2, 1) / (tt * tt).sum() / k**2 + 1e-8
-        # standing still: the signal does not move beyond its sample-to-sample noise
-        noise = np.hypot(
-            np.diff(x[:, -n:], axis=1).std(axis=1), np.diff(y[:, -n:], axis=1).std(axis=1)
-        )
-        spread = np.hypot(x[:, -n:].std(axis=1), y[:, -n:].std(axis=1))
-        static = spread < 3.0 * noise / np.sqrt(2.0)
-        speed = np.where(static, 0.0, speed)
-        var_v = np.where(static, self.static_sigma_m_s**2, var_v)
-        return speed, np.clip(np.log(var_v), -20.0, 10.0)
 
 
 @dataclass

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from optics.quadrature import quadrature_speed
+
 from .layout import Layout
 from .signal import (
     READ_NOISE_V,
@@ -53,15 +55,13 @@ def sample_perturbations(layout: Layout, n: int, seed: int = 0) -> list[Perturba
 
 
 def analytic_decoder(layout: Layout) -> Decoder:
-    """Speed from the rotation rate of z = s_cos + i s_sin (paper's analytical decoder)."""
+    """Speed from the rotation rate of z = s_cos + i s_sin (paper's analytical decoder,
+    ``optics.quadrature``): over each whole constant-speed window, about its mean."""
     geo = layout.geometry
     xi_g = geo.ground_frequency_cpm(layout.params.xi0, geo.h_nom_m)
 
     def decode(s_cos, s_sin, fs):
-        z = (s_cos - s_cos.mean(-1, keepdims=True)) + 1j * (s_sin - s_sin.mean(-1, keepdims=True))
-        r = np.sum(z[:, 1:] * np.conj(z[:, :-1]), axis=-1)
-        f = np.angle(r) * fs / (2 * math.pi)
-        return -f / xi_g
+        return quadrature_speed(np.stack([s_cos, s_sin], 1), xi_g, fs, centre="mean")
 
     return decode
 

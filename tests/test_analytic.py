@@ -1,40 +1,123 @@
+"""The analytical decoder (codesign.analytic) and its estimator (optics.quadrature)."""
+
 import numpy as np
 import pytest
 
-from codesign.analytic import AnalyticDecoder, phase_rate
+from codesign.analytic import AnalyticalDecoder
 from optics.geometry import SensorGeometry
+from optics.quadrature import centred, circle_centre, phase_rate, quadrature_speed
 
 
-def _tone(speeds, xi, noise=0.0, seed=0, t_len=1000):
+def _tone(speeds, xi, noise=0.0, seed=0, t_len=1000, direction=-1.0, am=0.5, centre=(0, 0)):
+    """(B, 2, T) s_cos, s_sin of constant-speed runs: phase direction 2 pi xi v t, amplitude
+    varying like a texture's, an offset centre (the detectors' imbalance)."""
     rng = np.random.default_rng(seed)
     t = np.arange(t_len) / 1000.0
-    ph = 2 * np.pi * xi * np.asarray(speeds)[:, None] * t + rng.uniform(0, 6, (len(speeds), 1))
-    amp = 1.0 + 0.5 * np.sin(2 * np.pi * 1.3 * t)  # texture-dependent amplitude A(t)
-    w = np.stack([amp * np.cos(ph), amp * np.sin(ph)], 1)
+    ph = direction * 2 * np.pi * xi * np.asarray(speeds)[:, None] * t
+    ph = ph + rng.uniform(0, 6, (len(speeds), 1))
+    amp = 1.0 + am * np.sin(2 * np.pi * 1.3 * t)
+    w = np.stack([amp * np.cos(ph) + centre[0], amp * np.sin(ph) + centre[1]], 1)
     return w + noise * rng.standard_normal(w.shape)
 
 
-def test_recovers_speed_and_direction_from_quadrature_tones():
+def test_recovers_speed_direction_and_rest_from_noisy_tones():
+    dec = AnalyticalDecoder(6.0, SensorGeometry(h_nom_m=0.06))
     g = SensorGeometry(h_nom_m=0.06)
-    dec = AnalyticDecoder.for_mask(6.0, g)
-    assert dec.xi_ground_cpm == pytest.approx(g.ground_frequency_cpm(6.0, 0.06))
-    v = np.array([0.35, -0.2, 0.05, -0.01, 0.0])
-    speed, logvar = dec.predict(_tone(v, dec.xi_ground_cpm, noise=0.02))
+    assert dec.ground_frequency_per_m == pytest.approx(g.ground_frequency_cpm(6.0, 0.06))
+    v = np.array([0.35, -0.2, 0.05, -0.01])
+    speed, logvar = dec.predict(_tone(v, dec.ground_frequency_per_m, noise=0.02))
     assert np.abs(speed - v).max() < 0.005
-    assert speed.shape == logvar.shape == (5,)
+    assert speed.shape == logvar.shape == (4,)
+    # a window that does not move beyond its noise is read as standing still
+    rest = 0.02 * np.random.default_rng(1).standard_normal((3, 2, 1000))
+    sp, lv = dec.predict(rest)
+    np.testing.assert_array_equal(sp, 0.0)
+    np.testing.assert_allclose(np.exp(0.5 * lv), dec.static_sigma_m_s)
 
 
-def test_calibration_fixes_the_sign_convention_and_span():
-    dec = AnalyticDecoder(xi_ground_cpm=60.0)
+@pytest.mark.parametrize("v", [0.37, -0.21, 0.02])
+def test_exact_on_a_clean_quadrature_signal(v):
+    dec = AnalyticalDecoder()
+    w = _tone([v], dec.ground_frequency_per_m, am=0.0, centre=(0.3, -0.2))
+    sp, lv = dec.predict(w)
+    assert sp[0] == pytest.approx(v, abs=1e-9)
+    assert np.exp(0.5 * lv[0]) < 1e-3
+
+
+def test_circle_centre_holds_over_a_fraction_of_a_cycle_where_the_mean_fails():
+    """0.3 cycles in the window: the mean is far from the circle's centre, the fit is not."""
+    dec = AnalyticalDecoder()  # the last 0.1 s
+    v = 0.3 / dec.ground_frequency_per_m  # 0.3 cycles per second
+    w = _tone([v], dec.ground_frequency_per_m, am=0.0)
+    assert dec.speed(w, centre="circle")[0] == pytest.approx(v, rel=1e-6)
+    assert abs(dec.speed(w, centre="mean")[0] / v - 1) > 0.1
+
+
+def test_reported_sigma_matches_the_scatter_and_the_weights_reach_the_bound():
+    """Constant amplitude, white noise sigma_n: the phase-slope bound is sigma_n / (A k) /
+    sqrt(sum t^2); the decoder's sigma is that (beside its floor), and its estimates scatter
+    by about as much
+    (unweighted phase differences would scatter 4x more at 100 samples)."""
+    dec = AnalyticalDecoder()
+    v = np.full(400, 0.2)
+    sp, lv = dec.predict(_tone(v, dec.ground_frequency_per_m, noise=0.02, am=0.0, seed=3))
+    n = dec.span + 1
+    tt = (np.arange(n) - (n - 1) / 2) / dec.rate_hz
+    bound = 0.02 / (2 * np.pi * dec.ground_frequency_per_m) / np.sqrt((tt * tt).sum())
+    sigma = np.sqrt(np.mean(np.exp(lv)) - dec.sigma_floor_m_s**2)
+    assert sigma == pytest.approx(bound, rel=0.1)
+    assert 0.8 < np.std(sp - v) / bound < 1.5
+    assert abs(np.mean(sp - v)) < 3 * bound / np.sqrt(v.size)
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1.0, 1e3])
+def test_circle_fit_is_exact_at_any_signal_scale(scale):
+    t = np.linspace(0, 2.0, 500)[None]
+    cx, cy, r = 0.7 * scale, -1.9 * scale, 0.4 * scale
+    x, y = cx + r * np.cos(t), cy + r * np.sin(t)
+    fx, fy = circle_centre(x, y)
+    assert fx[0] == pytest.approx(cx, abs=1e-9 * scale)
+    assert fy[0] == pytest.approx(cy, abs=1e-9 * scale)
+
+
+def test_kay_rate_against_the_unwrapped_phase_slope():
+    """A slow, obvious reference: on a clean tone the phase rate is the unwrapped phase's
+    total advance over the samples."""
+    w = _tone([0.12, -0.3], 60.0, am=0.0)
+    z = centred(w, "circle")
+    ref = np.diff(np.unwrap(np.angle(z), axis=1), axis=1).mean(axis=1)
+    np.testing.assert_allclose(phase_rate(z), ref, rtol=1e-9)
+    np.testing.assert_allclose(quadrature_speed(w, 60.0, 1000.0), [0.12, -0.3], rtol=1e-9)
+
+
+def test_calibration_chooses_direction_span_and_centre_on_training_windows():
+    dec = AnalyticalDecoder(6.0)
+    xi = dec.ground_frequency_per_m
     v = np.linspace(-0.4, 0.4, 9)
-    w = _tone(v, 60.0)
-    w_swapped = w[:, ::-1].copy()  # sin/cos swapped: opposite sense of rotation
-    dec.calibrate(w_swapped, v)
-    assert dec.sign == -1.0
-    assert np.abs(dec.predict(w_swapped)[0] - v).max() < 1e-3
-    assert dec.logvar < np.log(1e-5)
+    swapped = _tone(v, xi)[:, ::-1].copy()  # sin/cos swapped: the opposite sense of rotation
+    dec.calibrate(swapped, v)
+    assert dec.direction == 1.0
+    assert np.abs(dec.predict(swapped)[0] - v).max() < 1e-3
+    d = dec.to_dict()
+    assert (
+        d["direction"] == 1.0
+        and d["span"] in (100, 250, 500, 999)
+        and d["centre"]
+        in (
+            "circle",
+            "mean",
+        )
+    )
 
 
-def test_phase_rate_shape_check():
+def test_bad_input_is_named():
     with pytest.raises(ValueError, match=r"\(B, 2, T\)"):
-        phase_rate(np.zeros((3, 1000)))
+        quadrature_speed(np.zeros((3, 1000)), 60.0, 1000.0)
+    with pytest.raises(ValueError, match="centre"):
+        centred(np.zeros((1, 2, 10)), "median")
+    with pytest.raises(ValueError, match="direction"):
+        AnalyticalDecoder(direction=0.5)
+    with pytest.raises(ValueError, match="xi0"):
+        AnalyticalDecoder(xi0=-1.0)
+    with pytest.raises(ValueError, match="target"):
+        AnalyticalDecoder().calibrate(np.zeros((4, 2, 100)), np.zeros(3))

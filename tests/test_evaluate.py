@@ -7,32 +7,8 @@ import numpy as np
 import pytest
 
 from codesign import evaluate as ev
-from codesign.evaluate import AnalyticalDecoder, EvalConfig, resolve_run, run_evaluation
+from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
 from codesign.metrics import read_tum
-
-
-def _window(speed, n=1000, amp=0.05, xi=None):
-    dec = AnalyticalDecoder()
-    xi = dec.ground_frequency_per_m if xi is None else xi
-    t = np.arange(n) * 1e-3
-    ph = -2 * np.pi * xi * speed * t
-    w = np.stack([amp * np.cos(ph), amp * np.sin(ph)])[None]
-    return w - w.mean(axis=2, keepdims=True)
-
-
-@pytest.mark.parametrize("v", [0.37, -0.21, 0.02])
-def test_analytical_decoder_is_exact_on_a_clean_quadrature_signal(v):
-    sp, lv = AnalyticalDecoder().predict(_window(v))
-    assert sp[0] == pytest.approx(v, abs=1e-9)
-    assert np.exp(0.5 * lv[0]) < 1e-3
-
-
-def test_analytical_decoder_reads_rest_as_zero():
-    rng = np.random.default_rng(0)
-    w = rng.normal(0, 2.5e-4, (3, 2, 1000))
-    sp, lv = AnalyticalDecoder().predict(w)
-    np.testing.assert_array_equal(sp, 0.0)
-    assert np.all(np.exp(0.5 * lv) == pytest.approx(0.005))
 
 
 def _cfg(**kw):

@@ -1,0 +1,103 @@
+"""Speed from the quadrature pair, as plain functions (the paper's analytical decoding).
+
+With s_cos ~ A cos(phi) and s_sin ~ A sin(phi) (the paper's Eq. 4), phi advances by
+``direction`` 2 pi xi_g per metre travelled along the sensor's x axis, xi_g being the masks'
+spatial frequency projected to the ground (``SensorGeometry.ground_frequency_cpm``;
+``direction = -1`` for this project's geometry and detector order). The complex signal
+z = (s_cos - c_x) + i (s_sin - c_y) about the centre (c_x, c_y) of its circle then turns at
+direction xi_g v revolutions per second. Its rate is Kay's weighted estimator,
+
+    omega = arg( sum_t w_t z[t+1] conj(z[t]) )      (rad / sample, w_t parabolic),
+
+the least-squares phase slope for a constant-amplitude tone at high SNR, which also
+down-weights the weak parts of a window by itself (|z|^2 in each term). The centre is either
+the window mean (exact over whole cycles only) or an algebraic circle fit (Kasa), which also
+holds over a fraction of a cycle.
+
+Used by ``codesign.analytic`` (the decoder of the ablation and the odometry) and by
+``mask_fab.montecarlo`` (speed errors of printed masks).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+CENTRES = ("circle", "mean")
+
+
+def _pair(windows) -> tuple[np.ndarray, np.ndarray]:
+    w = np.asarray(windows, dtype=np.float64)
+    if w.ndim != 3 or w.shape[1] != 2 or w.shape[2] < 3:
+        raise ValueError(f"windows must be (B, 2, T) with T >= 3 (s_cos, s_sin), got {w.shape}")
+    return w[:, 0], w[:, 1]
+
+
+def circle_centre(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) centres of the least-squares circles x^2 + y^2 + D x + E y + F = 0 (Kasa) through
+    the points (x, y) of each row (B, T). Points on a line give a far centre, not an error.
+
+    Solved in coordinates about the mean and scaled to unit RMS radius, so the tiny ridge that
+    keeps degenerate rows solvable acts alike at any signal scale."""
+    mx, my = x.mean(axis=1, keepdims=True), y.mean(axis=1, keepdims=True)
+    r = np.sqrt(np.mean((x - mx) ** 2 + (y - my) ** 2, axis=1, keepdims=True))
+    r = np.where(r > 0, r, 1.0)
+    u, v = (x - mx) / r, (y - my) / r
+    a = np.stack([u, v, np.ones_like(u)], axis=2)
+    rhs = -(u * u + v * v)
+    ata = np.einsum("bni,bnj->bij", a, a) + 1e-12 * x.shape[1] * np.eye(3)
+    atb = np.einsum("bni,bn->bi", a, rhs)
+    sol = np.linalg.solve(ata, atb[..., None])[..., 0]
+    return mx[:, 0] - 0.5 * sol[:, 0] * r[:, 0], my[:, 0] - 0.5 * sol[:, 1] * r[:, 0]
+
+
+def centred(windows, centre: str = "circle", span: int | None = None) -> np.ndarray:
+    """(B, n) complex z about each window's centre (found over the whole window) for its last
+    ``span`` + 1 samples (all when None)."""
+    if centre not in CENTRES:
+        raise ValueError(f"centre must be one of {CENTRES}, got {centre!r}")
+    x, y = _pair(windows)
+    if centre == "mean":
+        cx, cy = x.mean(axis=1), y.mean(axis=1)
+    else:
+        cx, cy = circle_centre(x, y)
+    n = x.shape[1] if span is None else min(int(span) + 1, x.shape[1])
+    return (x[:, -n:] - cx[:, None]) + 1j * (y[:, -n:] - cy[:, None])
+
+
+def phase_rate(z: np.ndarray) -> np.ndarray:
+    """(B,) phase rate of complex rows z (B, n), rad/sample, in (-pi, pi]: Kay's weighted
+    phase-difference estimator, arg( sum_t w_t z[t+1] conj(z[t]) ) with parabolic weights
+    w_t = 1 - ((t - (m - 1) / 2) / ((m + 1) / 2))^2 over the m = n - 1 differences.
+
+    At high SNR this is the least-squares phase slope (the Cramer-Rao bound for a tone in
+    white noise); equal weights would be the end-to-end phase difference, whose variance
+    is ~n / 6 times larger (4x at n = 100)."""
+    m = z.shape[1] - 1
+    t = np.arange(m)
+    w = 1.0 - ((t - (m - 1) / 2) / ((m + 1) / 2)) ** 2
+    return np.angle(np.sum(w * z[:, 1:] * np.conj(z[:, :-1]), axis=-1))
+
+
+def quadrature_speed(
+    windows,
+    xi_ground_cpm: float,
+    rate_hz: float,
+    *,
+    direction: float = -1.0,
+    span: int | None = None,
+    centre: str = "circle",
+) -> np.ndarray:
+    """(B,) speed, m/s, of windows (B, 2, T) of (s_cos, s_sin) sampled at ``rate_hz``.
+
+    v = omega rate / (2 pi xi_g direction), with omega the phase rate over the last ``span``
+    samples. Unambiguous up to |v| < rate / (2 xi_g) (half a turn per sample).
+    """
+    if not (xi_ground_cpm > 0 and rate_hz > 0 and direction in (-1.0, 1.0)):
+        raise ValueError(
+            f"need xi_ground_cpm > 0, rate_hz > 0, direction +-1; got {xi_ground_cpm!r}, "
+            f"{rate_hz!r}, {direction!r}"
+        )
+    om = phase_rate(centred(windows, centre, span))
+    return om * rate_hz / (2 * math.pi * xi_ground_cpm * direction)
