@@ -3,14 +3,16 @@
 The paper's baseline. The estimator is ``optics.quadrature``: z = s_cos + i s_sin about the
 centre of its circle turns at direction xi_g v revolutions per second, xi_g the masks' spatial
 frequency projected to the ground at the nominal height. Over the last ``span`` samples,
-omega = arg(sum z[t+1] conj z[t]) (Kay's estimator) and v = omega fs / (2 pi xi_g direction).
+omega = arg(sum w_t z[t+1] conj z[t]) (Kay's estimator, flat or parabolic weights) and
+v = omega fs / (2 pi xi_g direction).
 
 By default nothing is fitted: direction -1 (this geometry and detector order), the window's
-last 0.1 s (the speed target's span), centre by circle fit. :meth:`AnalyticalDecoder.calibrate`
-chooses direction, span and centre on training windows (never on test windows) by their mean
-squared error; the ablation does that. The predicted variance is that of the phase slope of a
-straight-line fit over the span; a window whose signal does not move beyond its sample-to-
-sample noise is read as standing still. The decoder has the TCN's interface:
+last 0.1 s (the speed target's span), centre by circle fit, flat weights.
+:meth:`AnalyticalDecoder.calibrate` chooses direction, span, centre and weights on training
+windows (never on test windows) by their mean squared error; the ablation does that. The
+predicted variance is the estimator's on independent phase errors, their variance taken from
+a straight-line fit over the span; a window whose signal does not move beyond its
+sample-to-sample noise is read as standing still. The decoder has the TCN's interface:
 ``predict(windows) -> (speed, log-variance)``.
 """
 
@@ -22,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from optics.geometry import SensorGeometry
-from optics.quadrature import CENTRES, centred, phase_rate
+from optics.quadrature import CENTRES, WEIGHTS, centred, phase_rate, phase_weights, rate_variance
 
 SPANS = (100, 250, 500, 1000)  # samples the calibration chooses among
 
@@ -38,6 +40,9 @@ class AnalyticalDecoder:
         span: samples at the window's end the rate is fitted over, >= 2.
         direction: +-1, the sense of rotation of z for forward motion.
         centre: ``"circle"`` (Kasa fit over the window) or ``"mean"``.
+        weights: ``"flat"`` (the end-to-end phase advance over the span) or ``"parabolic"``
+            (Kay's, the least-squares slope: best on white noise; a texture's bounded phase
+            jitter favours flat).
         static_sigma_m_s: standard deviation reported for a window read as standing still.
         sigma_floor_m_s: added in quadrature to every reported standard deviation (no
             estimate is claimed better than this), m/s.
@@ -49,6 +54,7 @@ class AnalyticalDecoder:
     span: int = 100
     direction: float = -1.0
     centre: str = "circle"
+    weights: str = "flat"
     static_sigma_m_s: float = 0.005
     sigma_floor_m_s: float = 1e-4
 
@@ -62,10 +68,16 @@ class AnalyticalDecoder:
                 f"sigma_floor_m_s >= 0; got {self.xi0!r}, {self.rate_hz!r}, "
                 f"{self.static_sigma_m_s!r}, {self.sigma_floor_m_s!r}"
             )
-        if int(self.span) < 2 or self.direction not in (-1.0, 1.0) or self.centre not in CENTRES:
+        if (
+            int(self.span) < 2
+            or self.direction not in (-1.0, 1.0)
+            or self.centre not in CENTRES
+            or self.weights not in WEIGHTS
+        ):
             raise ValueError(
-                f"AnalyticalDecoder: span >= 2, direction +-1, centre in {CENTRES}; got "
-                f"{self.span!r}, {self.direction!r}, {self.centre!r}"
+                f"AnalyticalDecoder: span >= 2, direction +-1, centre in {CENTRES}, weights in "
+                f"{WEIGHTS}; got {self.span!r}, {self.direction!r}, {self.centre!r}, "
+                f"{self.weights!r}"
             )
 
     @property
@@ -78,25 +90,31 @@ class AnalyticalDecoder:
         return 2 * math.pi * self.ground_frequency_per_m * self.direction
 
     def speed(
-        self, windows: np.ndarray, span: int | None = None, centre: str | None = None
+        self,
+        windows: np.ndarray,
+        span: int | None = None,
+        centre: str | None = None,
+        weights: str | None = None,
     ) -> np.ndarray:
-        """(B,) speed, m/s, with this decoder's (or the given) span and centre."""
+        """(B,) speed, m/s, with this decoder's (or the given) span, centre and weights."""
         z = centred(windows, centre or self.centre, self.span if span is None else span)
-        return phase_rate(z) * self.rate_hz / self._k()
+        return phase_rate(z, weights or self.weights) * self.rate_hz / self._k()
 
     def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, 2, T) windows -> (speed (B,) m/s, log-variance (B,))."""
         w = np.asarray(windows, dtype=np.float64)
         z = centred(w, self.centre, self.span)
-        speed = phase_rate(z) * self.rate_hz / self._k()
-        # variance of the slope of a straight line through the unwrapped phase
+        speed = phase_rate(z, self.weights) * self.rate_hz / self._k()
+        # var(v) = var(omega) (rate / k)^2, the phase's variance from the residual of a
+        # straight line through the unwrapped phase
         n = z.shape[1]
         ph = np.unwrap(np.angle(z), axis=1)
-        tt = (np.arange(n) - (n - 1) / 2) / self.rate_hz
+        tt = np.arange(n) - (n - 1) / 2
         slope = (ph * tt).sum(axis=1) / (tt * tt).sum()
         resid = ph - ph.mean(axis=1, keepdims=True) - slope[:, None] * tt
-        var_v = (resid**2).sum(axis=1) / max(n - 2, 1) / (tt * tt).sum() / self._k() ** 2
-        var_v = var_v + self.sigma_floor_m_s**2
+        var_ph = (resid**2).sum(axis=1) / max(n - 2, 1)
+        var_om = rate_variance(var_ph, phase_weights(n - 1, self.weights))
+        var_v = var_om * (self.rate_hz / self._k()) ** 2 + self.sigma_floor_m_s**2
         # standing still: the signal does not move beyond its sample-to-sample noise
         x, y = w[:, 0, -n:], w[:, 1, -n:]
         noise = np.hypot(np.diff(x, axis=1).std(axis=1), np.diff(y, axis=1).std(axis=1))
@@ -107,20 +125,22 @@ class AnalyticalDecoder:
         return speed, np.clip(np.log(var_v), -20.0, 10.0)
 
     def calibrate(self, windows: np.ndarray, target: np.ndarray) -> AnalyticalDecoder:
-        """Choose direction, span and centre on training windows by MSE (in place)."""
+        """Choose direction, span, centre and weights on training windows by MSE (in place)."""
         target = np.asarray(target, dtype=np.float64)
         t_len = np.asarray(windows).shape[-1]
         if target.shape != (np.asarray(windows).shape[0],):
             raise ValueError(f"target must be (B,) for the windows, got {target.shape}")
         best = None
         for centre in CENTRES:
-            for span in sorted({min(s, t_len - 1) for s in SPANS}):
-                forward = self.speed(windows, span, centre) * self.direction  # direction +1
-                for direction in (-1.0, 1.0):
-                    mse = float(np.mean((forward * direction - target) ** 2))
-                    if best is None or mse < best[0]:
-                        best = (mse, direction, span, centre)
-        _, self.direction, self.span, self.centre = best
+            for weights in WEIGHTS:
+                for span in sorted({min(s, t_len - 1) for s in SPANS}):
+                    # the speed for direction +1; direction -1 flips it
+                    forward = self.speed(windows, span, centre, weights) * self.direction
+                    for direction in (-1.0, 1.0):
+                        mse = float(np.mean((forward * direction - target) ** 2))
+                        if best is None or mse < best[0]:
+                            best = (mse, direction, span, centre, weights)
+        _, self.direction, self.span, self.centre, self.weights = best
         return self
 
     def to_dict(self) -> dict:
@@ -131,4 +151,5 @@ class AnalyticalDecoder:
             "span": int(self.span),
             "direction": self.direction,
             "centre": self.centre,
+            "weights": self.weights,
         }

@@ -56,12 +56,15 @@ def sample_perturbations(layout: Layout, n: int, seed: int = 0) -> list[Perturba
 
 def analytic_decoder(layout: Layout) -> Decoder:
     """Speed from the rotation rate of z = s_cos + i s_sin (paper's analytical decoder,
-    ``optics.quadrature``): over each whole constant-speed window, about its mean."""
+    ``optics.quadrature``): the phase advance over each whole constant-speed window (flat
+    weights: the texture's phase jitter dominates), about its mean."""
     geo = layout.geometry
     xi_g = geo.ground_frequency_cpm(layout.params.xi0, geo.h_nom_m)
 
     def decode(s_cos, s_sin, fs):
-        return quadrature_speed(np.stack([s_cos, s_sin], 1), xi_g, fs, centre="mean")
+        return quadrature_speed(
+            np.stack([s_cos, s_sin], 1), xi_g, fs, centre="mean", weights="flat"
+        )
 
     return decode
 

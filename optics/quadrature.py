@@ -7,12 +7,12 @@ spatial frequency projected to the ground (``SensorGeometry.ground_frequency_cpm
 z = (s_cos - c_x) + i (s_sin - c_y) about the centre (c_x, c_y) of its circle then turns at
 direction xi_g v revolutions per second. Its rate is Kay's weighted estimator,
 
-    omega = arg( sum_t w_t z[t+1] conj(z[t]) )      (rad / sample, w_t parabolic),
+    omega = arg( sum_t w_t z[t+1] conj(z[t]) )      (rad / sample),
 
-the least-squares phase slope for a constant-amplitude tone at high SNR, which also
-down-weights the weak parts of a window by itself (|z|^2 in each term). The centre is either
-the window mean (exact over whole cycles only) or an algebraic circle fit (Kasa), which also
-holds over a fraction of a cycle.
+with parabolic weights (the least-squares phase slope at high SNR) or flat ones (the end-to-end
+phase difference); the |z|^2 in each term down-weights the weak parts of a window by
+itself. The centre is either the window mean (exact over whole cycles only) or an algebraic
+circle fit (Kasa), which also holds over a fraction of a cycle.
 
 Used by ``codesign.analytic`` (the decoder of the ablation and the odometry) and by
 ``mask_fab.montecarlo`` (speed errors of printed masks).
@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 CENTRES = ("circle", "mean")
+WEIGHTS = ("parabolic", "flat")
 
 
 def _pair(windows) -> tuple[np.ndarray, np.ndarray]:
@@ -66,17 +67,46 @@ def centred(windows, centre: str = "circle", span: int | None = None) -> np.ndar
     return (x[:, -n:] - cx[:, None]) + 1j * (y[:, -n:] - cy[:, None])
 
 
-def phase_rate(z: np.ndarray) -> np.ndarray:
-    """(B,) phase rate of complex rows z (B, n), rad/sample, in (-pi, pi]: Kay's weighted
-    phase-difference estimator, arg( sum_t w_t z[t+1] conj(z[t]) ) with parabolic weights
-    w_t = 1 - ((t - (m - 1) / 2) / ((m + 1) / 2))^2 over the m = n - 1 differences.
+def phase_weights(m: int, weights: str = "parabolic") -> np.ndarray:
+    """(m,) weights, summing to 1, of the m phase differences of an (m + 1)-sample span.
 
-    At high SNR this is the least-squares phase slope (the Cramer-Rao bound for a tone in
-    white noise); equal weights would be the end-to-end phase difference, whose variance
-    is ~n / 6 times larger (4x at n = 100)."""
-    m = z.shape[1] - 1
+    ``"parabolic"``: Kay's, w_t ~ 1 - ((t - (m - 1) / 2) / ((m + 1) / 2))^2, the least-squares
+    phase slope at high SNR (the Cramer-Rao bound for a tone in white noise while
+    sigma_phase m << 3; see :func:`rate_variance`). ``"flat"``: the
+    end-to-end phase difference over the span, ~m / 6 times the variance on white noise but
+    the better of the two where the phase error is a bounded jitter (a texture's), which only
+    its two ends see.
+    """
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights must be one of {WEIGHTS}, got {weights!r}")
+    if m < 1:
+        raise ValueError(f"need at least 2 samples for a phase rate, got {m + 1}")
+    if weights == "flat":
+        return np.full(m, 1.0 / m)
     t = np.arange(m)
     w = 1.0 - ((t - (m - 1) / 2) / ((m + 1) / 2)) ** 2
+    return w / w.sum()
+
+
+def rate_variance(var_phase, w: np.ndarray):
+    """var(omega) of :func:`phase_rate` with weights w for independent phase errors of
+    variance ``var_phase`` (circular noise over the amplitude, squared):
+
+        var_phase sum_j (w_{j-1} - w_j)^2 + 2 var_phase^2 sum_t w_t^2,
+
+    the first term the weighted phase differences' (w zero outside the span: 2 / m^2 flat,
+    ~12 / m^3 parabolic, the least-squares bound), the second the products of neighbouring
+    noise terms, n[t+1] conj(n[t]), inside the sum, which do not telescope: they matter once
+    sigma_phase m ~ 3 for parabolic weights."""
+    w = np.asarray(w, dtype=np.float64)
+    d2 = float(np.sum(np.diff(np.concatenate([[0.0], w, [0.0]])) ** 2))
+    return var_phase * d2 + 2.0 * np.square(var_phase) * float(np.sum(w * w))
+
+
+def phase_rate(z: np.ndarray, weights: str = "parabolic") -> np.ndarray:
+    """(B,) phase rate of complex rows z (B, n), rad/sample, in (-pi, pi]:
+    arg( sum_t w_t z[t+1] conj(z[t]) ) with :func:`phase_weights` (Kay's estimator)."""
+    w = phase_weights(z.shape[1] - 1, weights)
     return np.angle(np.sum(w * z[:, 1:] * np.conj(z[:, :-1]), axis=-1))
 
 
@@ -88,6 +118,7 @@ def quadrature_speed(
     direction: float = -1.0,
     span: int | None = None,
     centre: str = "circle",
+    weights: str = "parabolic",
 ) -> np.ndarray:
     """(B,) speed, m/s, of windows (B, 2, T) of (s_cos, s_sin) sampled at ``rate_hz``.
 
@@ -99,5 +130,5 @@ def quadrature_speed(
             f"need xi_ground_cpm > 0, rate_hz > 0, direction +-1; got {xi_ground_cpm!r}, "
             f"{rate_hz!r}, {direction!r}"
         )
-    om = phase_rate(centred(windows, centre, span))
+    om = phase_rate(centred(windows, centre, span), weights)
     return om * rate_hz / (2 * math.pi * xi_ground_cpm * direction)

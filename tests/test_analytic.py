@@ -5,7 +5,14 @@ import pytest
 
 from codesign.analytic import AnalyticalDecoder
 from optics.geometry import SensorGeometry
-from optics.quadrature import centred, circle_centre, phase_rate, quadrature_speed
+from optics.quadrature import (
+    centred,
+    circle_centre,
+    phase_rate,
+    phase_weights,
+    quadrature_speed,
+    rate_variance,
+)
 
 
 def _tone(speeds, xi, noise=0.0, seed=0, t_len=1000, direction=-1.0, am=0.5, centre=(0, 0)):
@@ -53,21 +60,40 @@ def test_circle_centre_holds_over_a_fraction_of_a_cycle_where_the_mean_fails():
     assert abs(dec.speed(w, centre="mean")[0] / v - 1) > 0.1
 
 
-def test_reported_sigma_matches_the_scatter_and_the_weights_reach_the_bound():
-    """Constant amplitude, white noise sigma_n: the phase-slope bound is sigma_n / (A k) /
-    sqrt(sum t^2); the decoder's sigma is that (beside its floor), and its estimates scatter
-    by about as much
-    (unweighted phase differences would scatter 4x more at 100 samples)."""
-    dec = AnalyticalDecoder()
-    v = np.full(400, 0.2)
-    sp, lv = dec.predict(_tone(v, dec.ground_frequency_per_m, noise=0.02, am=0.0, seed=3))
-    n = dec.span + 1
-    tt = (np.arange(n) - (n - 1) / 2) / dec.rate_hz
-    bound = 0.02 / (2 * np.pi * dec.ground_frequency_per_m) / np.sqrt((tt * tt).sum())
-    sigma = np.sqrt(np.mean(np.exp(lv)) - dec.sigma_floor_m_s**2)
-    assert sigma == pytest.approx(bound, rel=0.1)
-    assert 0.8 < np.std(sp - v) / bound < 1.5
-    assert abs(np.mean(sp - v)) < 3 * bound / np.sqrt(v.size)
+@pytest.mark.parametrize("sig", [0.004, 0.02])
+def test_phase_rate_variance_closed_form_and_the_bound(sig):
+    """Constant amplitude, circular white noise sigma per component, centre known. The
+    least-squares (Cramer-Rao) bound on the rate is sigma / sqrt(sum t^2) per sample:
+    parabolic weights reach it at high SNR, flat ones sit sqrt(m / 6) above it, and
+    ``rate_variance`` (with the neighbour-product term that matters at sigma m ~ 3) predicts
+    both at either noise level."""
+    rng = np.random.default_rng(7)
+    m, om = 100, 0.3
+    t = np.arange(m + 1)
+    z = np.exp(1j * (om * t + rng.uniform(0, 6, (4000, 1))))
+    z = z + sig * (rng.standard_normal(z.shape) + 1j * rng.standard_normal(z.shape))
+    tt = t - m / 2
+    bound = sig / np.sqrt((tt * tt).sum())
+    err = {w: phase_rate(z, w) - om for w in ("parabolic", "flat")}
+    for w in err:
+        want = np.sqrt(rate_variance(sig**2, phase_weights(m, w)))
+        assert np.std(err[w]) == pytest.approx(want, rel=0.06), w
+        assert abs(np.mean(err[w])) < 4 * want / np.sqrt(err[w].size)
+    if sig * m < 1:
+        assert np.std(err["parabolic"]) == pytest.approx(bound, rel=0.06)
+    assert np.std(err["flat"]) == pytest.approx(bound * np.sqrt(m / 6), rel=0.06)
+
+
+def test_reported_sigma_matches_the_scatter():
+    """The decoder's sigma (beside its floor) against the scatter of its estimates on white
+    noise, the circle centre fitted from the same noisy window, for both weightings."""
+    for weights in ("flat", "parabolic"):
+        dec = AnalyticalDecoder(weights=weights)
+        v = np.full(400, 0.2)
+        sp, lv = dec.predict(_tone(v, dec.ground_frequency_per_m, noise=0.02, am=0.0, seed=3))
+        sigma = np.sqrt(np.mean(np.exp(lv)) - dec.sigma_floor_m_s**2)
+        assert 0.85 < np.std(sp - v) / sigma < 1.18, (weights, np.std(sp - v), sigma)
+        assert abs(np.mean(sp - v)) < 3 * np.std(sp - v) / np.sqrt(v.size)
 
 
 @pytest.mark.parametrize("scale", [1e-4, 1.0, 1e3])
@@ -115,6 +141,8 @@ def test_bad_input_is_named():
         quadrature_speed(np.zeros((3, 1000)), 60.0, 1000.0)
     with pytest.raises(ValueError, match="centre"):
         centred(np.zeros((1, 2, 10)), "median")
+    with pytest.raises(ValueError, match="weights"):
+        AnalyticalDecoder(weights="hann")
     with pytest.raises(ValueError, match="direction"):
         AnalyticalDecoder(direction=0.5)
     with pytest.raises(ValueError, match="xi0"):
