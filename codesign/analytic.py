@@ -7,7 +7,7 @@ omega = arg(sum w_t z[t+1] conj z[t]) (Kay's estimator, flat or parabolic weight
 v = omega fs / (2 pi xi_g direction).
 
 By default nothing is fitted: direction -1 (this geometry and detector order), the window's
-last 0.1 s (the speed target's span), centre by circle fit, flat weights.
+last 0.1 s (the speed target's span), centre by circle fit over the window, flat weights.
 :meth:`AnalyticalDecoder.calibrate` chooses direction, span, centre and weights on training
 windows (never on test windows) by their mean squared error; the ablation does that. The
 predicted variance is the estimator's on independent phase errors, their variance taken from
@@ -18,6 +18,7 @@ sample-to-sample noise is read as standing still. The decoder has the TCN's inte
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -39,7 +40,10 @@ class AnalyticalDecoder:
         rate_hz: sample rate of the windows, Hz (> 0).
         span: samples at the window's end the rate is fitted over, >= 2.
         direction: +-1, the sense of rotation of z for forward motion.
-        centre: ``"circle"`` (Kasa fit over the window) or ``"mean"``.
+        centre: ``"circle"`` (Kasa fit) or ``"mean"``.
+        local_centre: find the centre over the span only (it follows a drifting centre: the
+            detectors' balance moves with the texture's local brightness), else over the
+            whole window.
         weights: ``"flat"`` (the end-to-end phase advance over the span) or ``"parabolic"``
             (Kay's, the least-squares slope: best on white noise; a texture's bounded phase
             jitter favours flat).
@@ -54,6 +58,7 @@ class AnalyticalDecoder:
     span: int = 100
     direction: float = -1.0
     centre: str = "circle"
+    local_centre: bool = False
     weights: str = "flat"
     static_sigma_m_s: float = 0.005
     sigma_floor_m_s: float = 1e-4
@@ -95,15 +100,17 @@ class AnalyticalDecoder:
         span: int | None = None,
         centre: str | None = None,
         weights: str | None = None,
+        local_centre: bool | None = None,
     ) -> np.ndarray:
         """(B,) speed, m/s, with this decoder's (or the given) span, centre and weights."""
-        z = centred(windows, centre or self.centre, self.span if span is None else span)
+        local = self.local_centre if local_centre is None else local_centre
+        z = centred(windows, centre or self.centre, self.span if span is None else span, local)
         return phase_rate(z, weights or self.weights) * self.rate_hz / self._k()
 
     def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, 2, T) windows -> (speed (B,) m/s, log-variance (B,))."""
         w = np.asarray(windows, dtype=np.float64)
-        z = centred(w, self.centre, self.span)
+        z = centred(w, self.centre, self.span, self.local_centre)
         speed = phase_rate(z, self.weights) * self.rate_hz / self._k()
         # var(v) = var(omega) (rate / k)^2, the phase's variance from the residual of a
         # straight line through the unwrapped phase
@@ -125,22 +132,23 @@ class AnalyticalDecoder:
         return speed, np.clip(np.log(var_v), -20.0, 10.0)
 
     def calibrate(self, windows: np.ndarray, target: np.ndarray) -> AnalyticalDecoder:
-        """Choose direction, span, centre and weights on training windows by MSE (in place)."""
+        """Choose direction, span, centre (and where it is found) and weights on training
+        windows by MSE (in place)."""
         target = np.asarray(target, dtype=np.float64)
         t_len = np.asarray(windows).shape[-1]
         if target.shape != (np.asarray(windows).shape[0],):
             raise ValueError(f"target must be (B,) for the windows, got {target.shape}")
         best = None
-        for centre in CENTRES:
-            for weights in WEIGHTS:
-                for span in sorted({min(s, t_len - 1) for s in SPANS}):
-                    # the speed for direction +1; direction -1 flips it
-                    forward = self.speed(windows, span, centre, weights) * self.direction
-                    for direction in (-1.0, 1.0):
-                        mse = float(np.mean((forward * direction - target) ** 2))
-                        if best is None or mse < best[0]:
-                            best = (mse, direction, span, centre, weights)
-        _, self.direction, self.span, self.centre, self.weights = best
+        spans = sorted({min(s, t_len - 1) for s in SPANS})
+        for choice in itertools.product(CENTRES, (False, True), WEIGHTS, spans):
+            centre, local, weights, span = choice
+            # the speed for direction +1; direction -1 flips it
+            forward = self.speed(windows, span, centre, weights, local) * self.direction
+            for direction in (-1.0, 1.0):
+                mse = float(np.mean((forward * direction - target) ** 2))
+                if best is None or mse < best[0]:
+                    best = (mse, direction, choice)
+        _, self.direction, (self.centre, self.local_centre, self.weights, self.span) = best
         return self
 
     def to_dict(self) -> dict:
@@ -151,5 +159,6 @@ class AnalyticalDecoder:
             "span": int(self.span),
             "direction": self.direction,
             "centre": self.centre,
+            "local_centre": self.local_centre,
             "weights": self.weights,
         }

@@ -53,18 +53,24 @@ def circle_centre(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return mx[:, 0] - 0.5 * sol[:, 0] * r[:, 0], my[:, 0] - 0.5 * sol[:, 1] * r[:, 0]
 
 
-def centred(windows, centre: str = "circle", span: int | None = None) -> np.ndarray:
-    """(B, n) complex z about each window's centre (found over the whole window) for its last
-    ``span`` + 1 samples (all when None)."""
+def centred(
+    windows, centre: str = "circle", span: int | None = None, local: bool = False
+) -> np.ndarray:
+    """(B, n) complex z for each window's last ``span`` + 1 samples (all when None), about its
+    centre found over the whole window, or over those samples only when ``local`` (which
+    follows a centre that drifts, as the detectors' balance does with the local brightness
+    of a texture)."""
     if centre not in CENTRES:
         raise ValueError(f"centre must be one of {CENTRES}, got {centre!r}")
     x, y = _pair(windows)
-    if centre == "mean":
-        cx, cy = x.mean(axis=1), y.mean(axis=1)
-    else:
-        cx, cy = circle_centre(x, y)
     n = x.shape[1] if span is None else min(int(span) + 1, x.shape[1])
-    return (x[:, -n:] - cx[:, None]) + 1j * (y[:, -n:] - cy[:, None])
+    x, y = x[:, -n:], y[:, -n:]
+    fx, fy = (x, y) if local else _pair(windows)
+    if centre == "mean":
+        cx, cy = fx.mean(axis=1), fy.mean(axis=1)
+    else:
+        cx, cy = circle_centre(fx, fy)
+    return (x - cx[:, None]) + 1j * (y - cy[:, None])
 
 
 def phase_weights(m: int, weights: str = "parabolic") -> np.ndarray:

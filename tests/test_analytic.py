@@ -60,6 +60,20 @@ def test_circle_centre_holds_over_a_fraction_of_a_cycle_where_the_mean_fails():
     assert abs(dec.speed(w, centre="mean")[0] / v - 1) > 0.1
 
 
+def test_local_centre_follows_a_drifting_centre():
+    """The detectors' balance drifts with the texture's brightness: a centre found over the
+    last 0.1 s follows it (error ~1 %), one found over the whole second does not (~11 %)."""
+    dec = AnalyticalDecoder()
+    v = 0.2
+    t = np.arange(1000) / 1000
+    ph = -2 * np.pi * dec.ground_frequency_per_m * v * t + 0.4
+    drift = 0.6 * t**2
+    w = np.stack([np.cos(ph) + drift, np.sin(ph) - 0.5 * drift])[None]
+    for centre in ("circle", "mean"):
+        assert abs(dec.speed(w, centre=centre, local_centre=True)[0] / v - 1) < 0.03
+        assert abs(dec.speed(w, centre=centre, local_centre=False)[0] / v - 1) > 0.08
+
+
 @pytest.mark.parametrize("sig", [0.004, 0.02])
 def test_phase_rate_variance_closed_form_and_the_bound(sig):
     """Constant amplitude, circular white noise sigma per component, centre known. The
