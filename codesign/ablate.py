@@ -9,7 +9,7 @@ Freeform                 n x n freeform pixel masks learned jointly with the TCN
 No sine masks            only the cosine pair (sine films opaque at t_min); learned
 No Gaussian envelope     cosine / sine without the envelope; learned
 Analytical decoder       Fixed Gabor signals, speed from fitted phase rate (no network;
-                         sign convention and fit span calibrated on the training windows)
+                         direction, span, centre and weights chosen on the training windows)
 =======================  ==================================================================
 
 Table II (height robustness): Learned Gabor trained with heights h_nom (1 + U(-r, r)) for
