@@ -279,3 +279,23 @@ def test_prepared_views_of_different_heights_concatenate():
         torch.testing.assert_close(s[1], signals_from_prepared(pl, m)[0], rtol=1e-6, atol=0)
     with pytest.raises(SettingsError, match="not nested"):
         PreparedViews.concat([ph, prepare(high, tex, m, geo, OpticsSettings(fast_resolution=48))])
+
+
+@pytest.mark.parametrize("h_spread", [0.002, 0.08])
+def test_height_node_interpolation_hat_gemm_equals_the_two_node_formula(h_spread):
+    """The no-gradient interpolation of node tables (one hat-matrix GEMM over the chunk's
+    nodes; beyond 64 nodes two gathers) against the obvious (1 - w) T[j] + w T[j + 1]."""
+    from optics.simulator import _HeightGrid
+
+    geo = SensorGeometry()
+    g = torch.Generator().manual_seed(0)
+    h = geo.h_nom_m + h_spread * (torch.rand(3, 40, generator=g, dtype=torch.float64) - 0.5)
+    hg = _HeightGrid.build(h, geo)
+    table = torch.randn(hg.h.numel(), 4, 7, generator=g)
+    sl = slice(5, 30)
+    idx, w = hg.index[:, sl], hg.weight[:, sl].float()[..., None, None]
+    want = (1 - w) * table[idx] + w * table[idx + 1]
+    got = hg.lerp(table, sl)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    # the two branches were both taken: few nodes (GEMM) and many (gathers)
+    assert (int(idx.max()) - int(idx.min()) + 2 > 64) == (h_spread > 0.01)
