@@ -590,10 +590,14 @@ def evaluate_trajectory(
 
 # ------------------------------------------------------------------------------- tables
 def _mean_std(vals) -> str:
+    """Mean ± sample standard deviation over trajectories; one trajectory has no spread to
+    show (a "± 0.00" would read as a measured zero), so its cell says so."""
     v = np.asarray([x for x in vals if x is not None and np.isfinite(x)], dtype=np.float64)
     if v.size == 0:
         return "n/a"
-    return f"{v.mean():.2f} ± {v.std():.2f}"
+    if v.size == 1:
+        return f"{v[0]:.2f} (1 run)"
+    return f"{v.mean():.2f} ± {v.std(ddof=1):.2f}"
 
 
 def _ate_key(aligned: bool) -> str:

@@ -158,3 +158,9 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
     }
     with pytest.raises(ev.EvaluationError, match="run folder not found"):
         resolve_run(tmp_path / "missing")
+
+
+def test_table_cells_show_sample_spread_and_never_a_fake_zero():
+    assert ev._mean_std([1.0, 2.0, 3.0]) == "2.00 ± 1.00"  # sample std (ddof 1)
+    assert ev._mean_std([0.153]) == "0.15 (1 run)"
+    assert ev._mean_std([None, float("nan")]) == "n/a"
