@@ -25,7 +25,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from optics.geometry import SensorGeometry
-from optics.quadrature import CENTRES, WEIGHTS, centred, phase_rate, phase_weights, rate_variance
+from optics.quadrature import (
+    CENTRES,
+    WEIGHTS,
+    centred,
+    phase_weights,
+    quadrature_speed,
+    rate_variance,
+    speed_from_centred,
+)
 
 SPANS = (100, 250, 500, 1000)  # samples the calibration chooses among
 
@@ -103,15 +111,28 @@ class AnalyticalDecoder:
         local_centre: bool | None = None,
     ) -> np.ndarray:
         """(B,) speed, m/s, with this decoder's (or the given) span, centre and weights."""
-        local = self.local_centre if local_centre is None else local_centre
-        z = centred(windows, centre or self.centre, self.span if span is None else span, local)
-        return phase_rate(z, weights or self.weights) * self.rate_hz / self._k()
+        return quadrature_speed(
+            windows,
+            self.ground_frequency_per_m,
+            self.rate_hz,
+            direction=self.direction,
+            span=self.span if span is None else span,
+            centre=centre or self.centre,
+            local=self.local_centre if local_centre is None else local_centre,
+            weights=weights or self.weights,
+        )
 
     def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, 2, T) windows -> (speed (B,) m/s, log-variance (B,))."""
         w = np.asarray(windows, dtype=np.float64)
         z = centred(w, self.centre, self.span, self.local_centre)
-        speed = phase_rate(z, self.weights) * self.rate_hz / self._k()
+        speed = speed_from_centred(
+            z,
+            self.ground_frequency_per_m,
+            self.rate_hz,
+            direction=self.direction,
+            weights=self.weights,
+        )
         # var(v) = var(omega) (rate / k)^2, the phase's variance from the residual of a
         # straight line through the unwrapped phase
         n = z.shape[1]

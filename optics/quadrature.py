@@ -116,6 +116,25 @@ def phase_rate(z: np.ndarray, weights: str = "parabolic") -> np.ndarray:
     return np.angle(np.sum(w * z[:, 1:] * np.conj(z[:, :-1]), axis=-1))
 
 
+def speed_from_centred(
+    z: np.ndarray,
+    xi_ground_cpm: float,
+    rate_hz: float,
+    *,
+    direction: float = -1.0,
+    weights: str = "parabolic",
+) -> np.ndarray:
+    """(B,) speed, m/s, of centred rows z (B, n) sampled at ``rate_hz``:
+    v = omega rate / (2 pi xi_g direction). Unambiguous up to |v| < rate / (2 xi_g) (half a
+    turn per sample)."""
+    if not (xi_ground_cpm > 0 and rate_hz > 0 and direction in (-1.0, 1.0)):
+        raise ValueError(
+            f"need xi_ground_cpm > 0, rate_hz > 0, direction +-1; got {xi_ground_cpm!r}, "
+            f"{rate_hz!r}, {direction!r}"
+        )
+    return phase_rate(z, weights) * rate_hz / (2 * math.pi * xi_ground_cpm * direction)
+
+
 def quadrature_speed(
     windows,
     xi_ground_cpm: float,
@@ -124,17 +143,10 @@ def quadrature_speed(
     direction: float = -1.0,
     span: int | None = None,
     centre: str = "circle",
+    local: bool = False,
     weights: str = "parabolic",
 ) -> np.ndarray:
-    """(B,) speed, m/s, of windows (B, 2, T) of (s_cos, s_sin) sampled at ``rate_hz``.
-
-    v = omega rate / (2 pi xi_g direction), with omega the phase rate over the last ``span``
-    samples. Unambiguous up to |v| < rate / (2 xi_g) (half a turn per sample).
-    """
-    if not (xi_ground_cpm > 0 and rate_hz > 0 and direction in (-1.0, 1.0)):
-        raise ValueError(
-            f"need xi_ground_cpm > 0, rate_hz > 0, direction +-1; got {xi_ground_cpm!r}, "
-            f"{rate_hz!r}, {direction!r}"
-        )
-    om = phase_rate(centred(windows, centre, span), weights)
-    return om * rate_hz / (2 * math.pi * xi_ground_cpm * direction)
+    """(B,) speed, m/s, of windows (B, 2, T) of (s_cos, s_sin) sampled at ``rate_hz``, from
+    the phase rate over the last ``span`` samples about the centre :func:`centred` finds."""
+    z = centred(windows, centre, span, local)
+    return speed_from_centred(z, xi_ground_cpm, rate_hz, direction=direction, weights=weights)

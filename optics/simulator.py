@@ -852,7 +852,7 @@ class _HeightGrid:
         # no gradient (prepare): a hat-function matrix (B t, K') over the chunk's nodes times
         # the node table, one dense GEMM (4x cheaper than two gathers and a multiply-add)
         n = j1 - j0 + 1
-        wt = self.weight[:, sl].to(table.dtype).reshape(-1, 1)
+        wt = w.reshape(-1, 1)
         loc = (idx - j0).reshape(-1, 1)
         hat = torch.zeros(loc.shape[0], n, dtype=table.dtype, device=table.device)
         hat.scatter_(1, loc, 1 - wt).scatter_add_(1, loc + 1, wt)
