@@ -34,8 +34,32 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+        mod = importlib.import_module(name)
+        if name in RUN_LOADER_USERS:
+            mod.register(sub, load_run=mask_fab_run)
+        else:
+            mod.register(sub)
     return parser
+
+
+RUN_LOADER_USERS = ("mask_fab.cli",)
+"""Subcommand modules of packages that cannot import codesign: given its run loader."""
+
+
+def mask_fab_run(run_dir):
+    """A trained run for ``mvio check-mask/export-mask --run``
+    (:class:`mask_fab.export.TrainedDesign`, from :func:`codesign.run.load_run`)."""
+    from mask_fab.export import Design, TrainedDesign
+
+    from .run import MASK_FILE, fab_speed_decoder, load_run
+
+    r = load_run(run_dir)
+    return TrainedDesign(
+        design=Design(r.masks, r.geometry, str(r.run_dir / MASK_FILE)),
+        decoder=fab_speed_decoder(r.decoder),
+        decoder_name=f"TCN of {r.name} (checkpoint sha256 {r.checkpoint_sha256[:12]})",
+        window_samples=int(r.decoder.window_samples),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -189,9 +189,12 @@ def _odometry(out: Path, sc: DemoScale, log) -> dict:
 
 def _masks(out: Path, sc: DemoScale, log) -> dict:
     from mask_fab.checks import CheckSettings, run_checks
-    from mask_fab.export import load_design, make_layout, resolve_process, write_artwork
+    from mask_fab.export import make_layout, resolve_process, write_artwork
 
-    design = load_design(run=out / "codesign" / "learned_gabor")
+    from .cli import mask_fab_run
+
+    trained = mask_fab_run(out / "codesign" / "learned_gabor")  # codesign.run.load_run
+    design = trained.design
     files, reports = {}, {}
     for proc_name in ("inkjet", "film-20k"):
         # one layout and one check run per process, written in both formats; artwork is
@@ -199,7 +202,13 @@ def _masks(out: Path, sc: DemoScale, log) -> dict:
         layout = make_layout(
             design, resolve_process(proc_name, design, None), title="mvio demo, learned Gabor"
         )
-        report = run_checks(layout, CheckSettings(monte_carlo_samples=sc.mc_samples))
+        settings = CheckSettings(
+            monte_carlo_samples=sc.mc_samples,
+            decoder=trained.decoder,
+            decoder_name=trained.decoder_name,
+            decoder_window_samples=trained.window_samples,
+        )
+        report = run_checks(layout, settings)
         for fmt in ("svg", "pdf"):
             path = write_artwork(layout, out / "masks" / f"masks_{proc_name}.{fmt}", fmt)
             files[f"{proc_name}.{fmt}"] = str(path)
@@ -419,8 +428,12 @@ def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSum
         ),
         "codesign": _key([base["train_scale"], base["epochs"], _config_path("quick").read_text()]),
     }
-    keys["odometry"] = _key([keys["codesign"], base["eval_scale"], base["eval_overrides"]])
-    keys["masks"] = _key([keys["codesign"], base["mc_samples"]])
+    # the literals mark outputs of the run loader (the run's own masks and decoder), so a
+    # demo folder from before it is recomputed
+    keys["odometry"] = _key(
+        [keys["codesign"], base["eval_scale"], base["eval_overrides"], "run-masks"]
+    )
+    keys["masks"] = _key([keys["codesign"], base["mc_samples"], "run-decoder-mc"])
     steps, reused = {}, []
     for name in STEPS:
         rec, was = _step(out, name, keys[name], fns[name], log)

@@ -17,7 +17,9 @@ split laid as a mosaic):
 4. ATE (aligned and unaligned) and endpoint drift against the generator's ground truth.
 
 Results are cached per trajectory (``cache/<id>.json`` written last, atomically), so an
-interrupted evaluation resumes where it stopped. Every estimate is written as a TUM file.
+interrupted evaluation resumes where it stopped. The cache key is made of content: the
+decoder's checkpoint hash, the masks' hash, the geometry and the evaluation settings, so a
+run retrained in the same folder is evaluated afresh. Every estimate is written as a TUM file.
 """
 
 from __future__ import annotations
@@ -73,77 +75,91 @@ class SpeedDecoder(Protocol):
         ...
 
 
-@dataclass
+@dataclass(frozen=True)
 class ResolvedRun:
-    """A decoder plus the sensor it was trained for."""
+    """A decoder plus the sensor it was trained for (what the suite simulates and decodes).
+
+    Attributes:
+        decoder: the speed decoder.
+        mask: the optics Mask the signals are simulated with (built from ``masks``).
+        geometry: the sensor geometry.
+        name: the run folder, or ``analytical``.
+        test_textures: the run's held-out textures (from its config); None: the built-in
+            set's test split.
+        masks: the mask parameters of ``mask``.
+        decoder_sha256: content hash of the decoder (the checkpoint file's sha256 for a
+            trained run; of the decoder's settings for ``analytical``).
+        masks_sha256: :func:`codesign.run.mask_params_sha256` of ``masks``.
+    """
 
     decoder: SpeedDecoder
     mask: object  # optics.masks.Mask
     geometry: SensorGeometry
     name: str
     test_textures: tuple | None = None
-    """The run's held-out textures (from its config); None: the built-in set's test split."""
+    masks: object = None  # optics.masks.MaskParams
+    decoder_sha256: str = ""
+    masks_sha256: str = ""
 
 
 def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
-    """A trained run folder, or ``analytical`` (the phase decoder with the Fixed Gabor mask).
+    """A trained run folder (:func:`codesign.run.load_run`: its TCN, masks and geometry), or
+    ``analytical``: the phase decoder with the Fixed Gabor masks and the default geometry.
 
-    For a run folder the training side's ``load_run_decoder(run_dir)`` (looked up in
-    ``codesign.inference`` then ``codesign.train``) gives the decoder; the mask comes from
-    the decoder's ``.mask`` attribute or ``RUN/mask.toml``, the geometry from ``.geometry``
-    or the default geometry.
+    Raises:
+        EvaluationError: the folder cannot be loaded (the message names the file).
     """
-    from optics.masks import Mask, load_mask
+    from optics.masks import FIXED_GABOR, Mask
+
+    from .run import RunLoadError, load_run, mask_params_sha256
 
     if str(run) == "analytical":
+        dec = AnalyticalDecoder()
         return ResolvedRun(
-            AnalyticalDecoder(), Mask(learnable=False), SensorGeometry(), "analytical"
-        )
-    run_dir = Path(run)
-    if not run_dir.is_dir():
-        raise EvaluationError(f"run folder not found: {str(run_dir)!r} (or pass 'analytical')")
-    loader = None
-    import importlib
-
-    for mod in ("codesign.inference", "codesign.train"):
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        loader = getattr(m, "load_run_decoder", None)
-        if loader is not None:
-            break
-    if loader is None:
-        raise EvaluationError(
-            "no load_run_decoder(run_dir) found in codesign.inference or codesign.train: "
-            "the trained-run loader is not available in this checkout"
+            dec,
+            Mask(FIXED_GABOR, learnable=False),
+            dec.geometry,
+            "analytical",
+            masks=FIXED_GABOR,
+            decoder_sha256=hashlib.sha256(repr(dec).encode()).hexdigest(),
+            masks_sha256=mask_params_sha256(FIXED_GABOR),
         )
     try:
-        decoder = loader(run_dir, device=device)
-    except TypeError:
-        decoder = loader(run_dir)
-    mask = getattr(decoder, "mask", None)
-    if mask is None:
-        mask_file = run_dir / "mask.toml"
-        mask = (
-            load_mask(mask_file, learnable=False) if mask_file.exists() else Mask(learnable=False)
-        )
-    geometry = getattr(decoder, "geometry", None) or SensorGeometry()
-    return ResolvedRun(decoder, mask, geometry, str(run_dir), _run_test_textures(run_dir))
+        tr = load_run(run, device=device)
+    except RunLoadError as e:
+        hint = " (or pass 'analytical')" if not Path(run).is_dir() else ""
+        raise EvaluationError(f"{e}{hint}") from e
+    return ResolvedRun(
+        tr.decoder,
+        tr.mask(),
+        tr.geometry,
+        tr.name,
+        _run_test_textures(tr.config),
+        masks=tr.masks,
+        decoder_sha256=tr.checkpoint_sha256,
+        masks_sha256=tr.masks_sha256,
+    )
 
 
-def _run_test_textures(run_dir: Path) -> tuple | None:
-    """The test split of the textures the run was trained with (``RUN/config.toml``)."""
-    cfg_file = run_dir / "config.toml"
-    if not cfg_file.exists():
-        return None
+def _run_test_textures(cfg) -> tuple:
+    """The test split of the textures the run was trained with (its resolved config)."""
     from optics.textures import split_textures
 
-    from .config import load_config
     from .data import load_textures
 
-    cfg = load_config(cfg_file).resolved()
+    cfg = cfg.resolved()
     return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.seed).test)
+
+
+def masks_line(run: ResolvedRun) -> str:
+    """One line naming the simulated sensor: decoder and masks (for tables and reports)."""
+    m = run.masks
+    dec = "analytical decoder" if run.name == "analytical" else f"TCN of `{run.name}`"
+    return (
+        f"Sensor: {dec}; masks simulated: {m.kind}, xi0 = {m.xi0:.4f} cycles per mask width, "
+        f"sigma = {m.sigma:.4f}, alpha = {m.alpha:.4f} (decoder sha256 "
+        f"{run.decoder_sha256[:12]}, masks sha256 {run.masks_sha256[:12]})"
+    )
 
 
 # ----------------------------------------------------------------------------- scenarios
@@ -755,17 +771,25 @@ def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
 
 # --------------------------------------------------------------------------------- suite
 def _cache_key(cfg: EvalConfig, run: ResolvedRun, spec: TrajectorySpec) -> str:
+    """From content only: the decoder's and masks' hashes, the geometry, the held-out
+    textures, the evaluation settings and the trajectory (not the run folder's name)."""
+    tex = None
+    if run.test_textures:
+        tex = [[t.name, t.pixel_size_m] for t in run.test_textures]
     blob = json.dumps(
         {
             "cfg": cfg.to_dict(),
-            "run": run.name,
+            "decoder_sha256": run.decoder_sha256,
+            "masks_sha256": run.masks_sha256,
+            "geometry": run.geometry.to_dict(),
+            "test_textures": tex,
             "spec": [spec.ident, spec.seed, spec.with_flow],
             "scenario": repr(spec.scenario),
         },
         sort_keys=True,
         default=str,
     )
-    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+    return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
 def run_evaluation(
@@ -777,6 +801,8 @@ def run_evaluation(
 ) -> dict:
     """Evaluate the suite into ``out_dir``: tables, plots, TUM files, summary.json."""
     from tqdm import tqdm
+
+    from .run import mask_summary
 
     out = Path(out_dir)
     (out / "cache").mkdir(parents=True, exist_ok=True)
@@ -812,14 +838,18 @@ def run_evaluation(
             arrays = {k: z[k] for k in z.files}
         plot_trajectory(rec, arrays, out / "plots" / f"trajectory_{rec['id']}.png", plot_rate)
         plot_speed(rec, arrays, out / "plots" / f"speed_{rec['id']}.png", max(cfg.rates))
-    t3 = table3_markdown(records, cfg.rates)
-    t3u = table3_markdown(records, cfg.rates, aligned=not ATE_ALIGN_DEFAULT)
-    t4 = table4_markdown(records, cfg.flow_resolutions)
+    sensor = "\n" + masks_line(run) + "\n"
+    t3 = table3_markdown(records, cfg.rates) + sensor
+    t3u = table3_markdown(records, cfg.rates, aligned=not ATE_ALIGN_DEFAULT) + sensor
+    t4 = table4_markdown(records, cfg.flow_resolutions) + sensor
     atomic_write_text(out / "table3.md", t3)
     atomic_write_text(out / "table3_unaligned.md", t3u)
     atomic_write_text(out / "table4.md", t4)
     summary = {
         "run": run.name,
+        "masks": mask_summary(run.masks),
+        "decoder_sha256": run.decoder_sha256,
+        "masks_sha256": run.masks_sha256,
         "config": cfg.to_dict(),
         "ate_default": "aligned" if ATE_ALIGN_DEFAULT else "unaligned",
         "trajectories": records,

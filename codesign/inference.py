@@ -1,6 +1,6 @@
 """Load a trained run and decode windows: the interface the odometry code depends on.
 
-    dec = load_run_decoder("runs/robot")
+    dec = load_run("runs/robot").decoder   # codesign.run.load_run: the one run loader
     speed, logvar = dec.predict(windows)    # windows: (B, 2, 1000) np.ndarray of volts
 
 ``windows`` are (s_cos, s_sin) in volts at 1 kHz (:func:`codesign.signal_proc.extract_windows`
@@ -19,9 +19,8 @@ import torch
 
 from optics.masks import MaskParams
 
-from .config import Config, load_config
+from .config import Config
 from .tcn import TCN
-from .train import CHECKPOINT, TrainError, load_checkpoint
 
 
 class RunDecoder:
@@ -66,18 +65,8 @@ class RunDecoder:
 
 
 def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") -> RunDecoder:
-    """The decoder of a run folder (``config.toml`` + ``checkpoint.pt``)."""
-    run = Path(run_dir)
-    if not run.is_dir():
-        raise TrainError(f"run folder not found: {str(run)!r}")
-    if not (run / "config.toml").exists():
-        raise TrainError(f"{run}: no config.toml (not a training run folder)")
-    cfg = load_config(run / "config.toml")
-    ckpt = load_checkpoint(run / CHECKPOINT)
-    tcn = TCN(cfg.tcn)
-    tcn.load_state_dict(ckpt["model"])
-    tcn.to(device)
-    mp = None
-    if (run / "mask_params.toml").exists():
-        mp = MaskParams.load(run / "mask_params.toml")
-    return RunDecoder(tcn, cfg, mp, run)
+    """The decoder of a run folder: ``codesign.run.load_run(run_dir, device).decoder``
+    (the one loader; it validates every file of the run)."""
+    from .run import load_run
+
+    return load_run(run_dir, device).decoder

@@ -50,6 +50,8 @@ class CheckSettings:
     seed: int = 0
     decoder: Decoder | None = None
     decoder_name: str = ""
+    decoder_window_samples: int = 1000
+    """Samples per window the decoder reads (at 1 kHz)."""
 
 
 @dataclass
@@ -294,7 +296,13 @@ def run_checks(layout: Layout, settings: CheckSettings | None = None) -> CheckRe
             f"(tol {s.xi0_tolerance * 100:.2f} %, {s.quadrature_tolerance_deg:.2f} deg)"
         )
         res.append(CheckResult(rule, ok, False, msg, vals))
-    mc = run_monte_carlo(layout, n=s.monte_carlo_samples, seed=s.seed, decoder=s.decoder)
+    mc = run_monte_carlo(
+        layout,
+        n=s.monte_carlo_samples,
+        seed=s.seed,
+        decoder=s.decoder,
+        n_t=s.decoder_window_samples,
+    )
     msg = (
         f"{mc.n} samples of scale, expansion and placement: frequency error rms "
         f"{mc.xi_err_rms * 100:.4f} % (95 % {mc.xi_err_p95 * 100:.4f} %)"

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 from .checks import CheckSettings
 from .export import (
     FORMATS,
+    Design,
+    RunLoader,
+    TrainedDesign,
     export_mask,
     format_for,
     load_decoder,
@@ -36,23 +41,54 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _settings(args, layout) -> CheckSettings:
-    dec, name = load_decoder(args.decoder, layout)
+def _trained(args) -> TrainedDesign | None:
+    """The run of ``--run`` through the loader the command line registered (None without
+    ``--run``)."""
+    if not args.run:
+        return None
+    if args.load_run is None:
+        raise ValueError(
+            f"{args.command} --run needs the trained-run loader of the mvio command line "
+            "(register(subparsers, load_run=...))"
+        )
+    if args.decoder:
+        raise ValueError(
+            f"--run {args.run!r} decodes with the run's own TCN; --decoder {args.decoder!r} "
+            "would replace it: give one of them"
+        )
+    tr = args.load_run(Path(args.run))
+    if args.h_nom_m is not None:
+        d = tr.design
+        geo = d.geometry.replace(h_nom_m=float(args.h_nom_m))
+        tr = replace(tr, design=Design(d.params, geo, d.source, d.process))
+    return tr
+
+
+def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettings:
     if args.mc_samples < 1:
         raise ValueError(f"--mc-samples must be >= 1, got {args.mc_samples}")
+    if trained is not None:
+        dec, name, n_t = trained.decoder, trained.decoder_name, trained.window_samples
+    else:
+        (dec, name), n_t = load_decoder(args.decoder, layout), 1000
     return CheckSettings(
         quadrature_tolerance_deg=args.quadrature_tol_deg,
         monte_carlo_samples=args.mc_samples,
         decoder=dec,
         decoder_name=name,
+        decoder_window_samples=n_t,
     )
 
 
 def _export(args) -> int:
     fmt = format_for(args.out, args.format)
-    design = load_design(run=args.run, params=args.params, h_nom_m=args.h_nom_m)
+    trained = _trained(args)
+    if trained is not None:
+        design = trained.design
+    else:
+        design = load_design(params=args.params, h_nom_m=args.h_nom_m)
     proc = resolve_process(args.process, design, args.print_side)
-    settings = _settings(args, make_layout(design, proc))
+    settings = _settings(args, make_layout(design, proc), trained)
     report, path = export_mask(
         design, proc, args.out, fmt, settings=settings, force=args.force, title=args.title or ""
     )
@@ -68,17 +104,26 @@ def _export(args) -> int:
 
 
 def _check(args) -> int:
-    design = load_design(params=args.file, h_nom_m=args.h_nom_m)
+    if (args.file is None) == (args.run is None):
+        raise ValueError("check-mask: give exactly one of FILE or --run RUN")
+    trained = _trained(args)
+    if trained is not None:
+        design = trained.design
+    else:
+        design = load_design(params=args.file, h_nom_m=args.h_nom_m)
     proc = resolve_process(args.process, design, args.print_side)
     layout = make_layout(design, proc)
     from .checks import run_checks
 
-    report = run_checks(layout, _settings(args, layout))
+    report = run_checks(layout, _settings(args, layout, trained))
     print(report.text())
     return 0 if report.ok else 1
 
 
-def register(subparsers) -> None:
+def register(subparsers, *, load_run: RunLoader | None = None) -> None:
+    """Add ``export-mask`` and ``check-mask``. ``load_run`` reads a trained run folder for
+    ``--run`` (the mvio command line passes codesign's loader; this package cannot import
+    codesign)."""
     e = subparsers.add_parser(
         "export-mask",
         help="print-ready mask artwork (SVG/PDF/GDSII) with fabrication checks",
@@ -87,20 +132,31 @@ def register(subparsers) -> None:
         "unless --force; the exit code is then 1.",
     )
     src = e.add_mutually_exclusive_group(required=True)
-    src.add_argument("--run", help="run folder with mask_params.toml (and config.toml)")
+    src.add_argument(
+        "--run",
+        help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
+        "speed RMSE",
+    )
     src.add_argument("--params", help="mask parameter TOML ([mask] table)")
     e.add_argument("--format", choices=FORMATS, help="artwork format (default: from --out)")
     e.add_argument("--out", required=True, help="artwork file to write")
     e.add_argument("--title", help="free text printed in the text block")
     e.add_argument("--force", action="store_true", help="write even if a hard rule fails")
     _common(e)
-    e.set_defaults(func=_export)
+    e.set_defaults(func=_export, load_run=load_run)
     c = subparsers.add_parser(
         "check-mask",
         help="fabrication checks of a mask design on a process",
         description="Run the fabrication checks of docs/mask_fab.md. FILE is a mask TOML, a "
-        "run folder, or an SVG exported by export-mask (its embedded design and process).",
+        "folder with mask_params.toml, or an SVG exported by export-mask (its embedded "
+        "design and process); --run RUN checks a trained run's masks and evaluates their "
+        "speed RMSE with the run's own TCN.",
     )
-    c.add_argument("file", metavar="FILE")
+    c.add_argument("file", metavar="FILE", nargs="?")
+    c.add_argument(
+        "--run",
+        help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
+        "speed RMSE",
+    )
     _common(c)
-    c.set_defaults(func=_check)
+    c.set_defaults(func=_check, load_run=load_run)

@@ -7,9 +7,11 @@ import json
 import os
 import re
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import tomllib
 
 from optics.geometry import SensorGeometry
@@ -45,6 +47,22 @@ def load_geometry_table(path: Path) -> SensorGeometry | None:
     if not isinstance(g, dict):
         raise ValueError(f"{str(path)!r}: [geometry] must be a table, got {g!r}")
     return SensorGeometry.from_dict(g, source=f"{path} [geometry]")
+
+
+@dataclass(frozen=True)
+class TrainedDesign:
+    """A trained run as the mask tools need it: its masks and geometry, and its decoder for
+    the Monte Carlo speed RMSE (``decoder(s_cos, s_sin, fs_hz) -> speed``, windows of
+    ``window_samples`` at 1 kHz). Built by the command line from codesign's run loader."""
+
+    design: Design
+    decoder: Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+    decoder_name: str
+    window_samples: int
+
+
+RunLoader = Callable[[Path], TrainedDesign]
+"""``load(run_dir) -> TrainedDesign``; raises ValueError naming the bad file."""
 
 
 def read_svg_design(path: Path) -> Design:

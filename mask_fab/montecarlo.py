@@ -9,9 +9,10 @@ speed, nominal height, read noise) that the decoder turns into speed, and the sp
 compared with that of the unperturbed print on the same textures and noise.
 
 Decoder interface: ``decoder(s_cos, s_sin, fs_hz) -> speed``, with ``s_cos``/``s_sin`` arrays
-(B, T) of differential signals in volts and the result (B,) in m/s. The trained TCN will
-come from codesign; :func:`analytic_decoder` is the paper's analytical baseline (frequency
-of the quadrature signal) and is used by the tests.
+(B, T) of differential signals in volts and the result (B,) in m/s. A trained run's TCN is
+passed in by the command line (``mvio check-mask/export-mask --run``; this package does not
+import codesign); :func:`analytic_decoder` is the paper's analytical baseline (frequency of
+the quadrature signal).
 """
 
 from __future__ import annotations
@@ -156,7 +157,10 @@ def run_monte_carlo(
     v_max: float = 0.4,
     n_windows: int = 8,
     fs: float = 1000.0,
+    n_t: int = 1000,
 ) -> MonteCarloResult:
+    """``n`` fabrication-error samples; with a decoder, the speed RMSE of ``n_windows``
+    constant-speed windows of ``n_t`` samples at ``fs`` (the decoder's window and rate)."""
     perts = sample_perturbations(layout, n, seed)
     xi_e, q_e = [], []
     for p in perts:
@@ -178,7 +182,7 @@ def run_monte_carlo(
         speeds = rng.uniform(-v_max, v_max, n_windows)
 
         def rmse(p):
-            sc, ss = simulate_pairs(layout, p, speeds, fs=fs, seed=seed + 2)
+            sc, ss = simulate_pairs(layout, p, speeds, fs=fs, n_t=n_t, seed=seed + 2)
             est = np.asarray(decoder(sc, ss, fs), dtype=float)
             return float(np.sqrt(np.mean((est - speeds) ** 2)))
 

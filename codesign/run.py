@@ -1,0 +1,213 @@
+"""The one loader of a trained run folder: decoder, masks, geometry, split, config, hashes.
+
+    run = load_run("runs/robot")            # TrainedRun, decoder on the CPU
+    run.decoder.predict(windows)            # the run's TCN (codesign.inference.RunDecoder)
+    run.mask()                              # optics Mask of RUN/mask_params.toml (fixed)
+
+A run folder is what :func:`codesign.train.train` writes. This module is the only reader of
+it for evaluation, the demo and the mask tools; every piece is required and a missing or
+damaged one raises :class:`RunLoadError` naming the file:
+
+======================  ===================================================================
+``config.toml``         the resolved experiment (TCN architecture, geometry, data)
+``checkpoint.pt``       TCN weights and the masks' raw parameters (``weights_only`` load)
+``mask_params.toml``    the masks the TCN was trained with (must equal the checkpoint's)
+``split.json``          textures, trajectories and windows of train / val / test
+======================  ===================================================================
+
+Content hashes (sha256, hex) identify what the run computes, independent of the folder's
+name: ``checkpoint_sha256`` of the checkpoint file's bytes, ``masks_sha256`` of the mask
+parameters (:func:`mask_params_sha256`). Evaluation caches are keyed on them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from optics.geometry import SensorGeometry
+from optics.masks import Mask, MaskParams
+
+from .config import Config, load_config
+from .inference import RunDecoder
+from .tcn import TCN
+from .train import CHECKPOINT, CheckpointError, checkpoint_from_bytes
+
+CONFIG_FILE = "config.toml"
+MASK_FILE = "mask_params.toml"
+SPLIT_FILE = "split.json"
+RUN_FILES = (CONFIG_FILE, CHECKPOINT, MASK_FILE, SPLIT_FILE)
+MASK_AGREEMENT_REL = 1e-6
+"""Largest relative difference between mask_params.toml and the checkpoint's masks."""
+
+
+class RunLoadError(ValueError):
+    """A run folder that cannot be loaded (names the file and what is wrong with it)."""
+
+
+@dataclass(frozen=True)
+class TrainedRun:
+    """Everything a trained run folder holds, validated.
+
+    Attributes:
+        run_dir: the folder.
+        decoder: the TCN in evaluation mode (``predict(windows) -> (speed m/s, logvar)``).
+        masks: the masks the TCN was trained with (``mask_params.toml``).
+        geometry: the sensor geometry of the run (``config.toml [geometry]``).
+        split: ``split.json`` as parsed JSON.
+        config: the resolved experiment config.
+        checkpoint_sha256: sha256 of ``checkpoint.pt``'s bytes.
+        masks_sha256: :func:`mask_params_sha256` of ``masks``.
+    """
+
+    run_dir: Path
+    decoder: RunDecoder
+    masks: MaskParams
+    geometry: SensorGeometry
+    split: dict
+    config: Config
+    checkpoint_sha256: str
+    masks_sha256: str
+
+    @property
+    def name(self) -> str:
+        return str(self.run_dir)
+
+    def mask(self) -> Mask:
+        """A fresh, fixed (not learnable) optics Mask of the run's masks."""
+        return Mask(self.masks, learnable=False)
+
+
+def mask_params_sha256(mp: MaskParams) -> str:
+    """sha256 of mask parameters: kind, xi0, sigma, alpha, t_min, t_max (exact float reprs)
+    and, for freeform masks, the pixel array's shape and float64 bytes."""
+    h = hashlib.sha256()
+    d = {k: (v if isinstance(v, str) else repr(v)) for k, v in mask_summary(mp).items()}
+    h.update(json.dumps(d, sort_keys=True).encode())
+    if mp.pixels is not None:
+        px = np.ascontiguousarray(mp.pixels, dtype=np.float64)
+        h.update(repr(px.shape).encode())
+        h.update(px.tobytes())
+    return h.hexdigest()
+
+
+def mask_summary(mp: MaskParams) -> dict:
+    """The simulated masks as plain values (summary files, reports)."""
+    return {
+        "kind": mp.kind,
+        "xi0": float(mp.xi0),
+        "sigma": float(mp.sigma),
+        "alpha": float(mp.alpha),
+        "t_min": float(mp.t_min),
+        "t_max": float(mp.t_max),
+    }
+
+
+def _agree(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=MASK_AGREEMENT_REL, abs_tol=1e-12)
+
+
+def _check_masks_match(mp: MaskParams, ckpt_masks: MaskParams, mask_file: Path, ckpt: Path):
+    bad = [
+        f"{k} {getattr(mp, k)!r} vs {getattr(ckpt_masks, k)!r}"
+        for k in ("xi0", "sigma", "alpha", "t_min", "t_max")
+        if not _agree(float(getattr(mp, k)), float(getattr(ckpt_masks, k)))
+    ]
+    if mp.kind != ckpt_masks.kind:
+        bad.insert(0, f"kind {mp.kind!r} vs {ckpt_masks.kind!r}")
+    if mp.pixels is not None and not np.allclose(mp.pixels, ckpt_masks.pixels, atol=1e-6):
+        bad.append("freeform pixels differ")
+    if bad:
+        raise RunLoadError(
+            f"{str(mask_file)!r} disagrees with the masks stored in {str(ckpt)!r} "
+            f"({'; '.join(bad)}): the files come from different trainings"
+        )
+
+
+def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> TrainedRun:
+    """Load and validate a trained run folder (see the module docstring).
+
+    Raises:
+        RunLoadError: the folder is missing or not a run, or one of its files is missing,
+            unreadable, or inconsistent with the others (the message names the file).
+    """
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise RunLoadError(f"run folder not found: {str(run)!r}")
+    missing = [f for f in RUN_FILES if not (run / f).is_file()]
+    if len(missing) == len(RUN_FILES):
+        raise RunLoadError(
+            f"{str(run)!r} is not a training run folder (none of {', '.join(RUN_FILES)})"
+        )
+    if missing:
+        raise RunLoadError(
+            f"run folder {str(run)!r} is incomplete: missing {str(run / missing[0])!r}"
+            + (f" (and {', '.join(missing[1:])})" if len(missing) > 1 else "")
+        )
+    cfg_file, ckpt_file, mask_file, split_file = (run / f for f in RUN_FILES)
+    try:
+        cfg = load_config(cfg_file)
+    except (ValueError, OSError) as e:
+        raise RunLoadError(f"cannot read {str(cfg_file)!r}: {e}") from e
+    try:
+        masks = MaskParams.load(mask_file)
+    except (ValueError, OSError) as e:
+        raise RunLoadError(f"cannot read {str(mask_file)!r}: {e}") from e
+    try:
+        split = json.loads(split_file.read_text())
+    except (ValueError, OSError) as e:
+        raise RunLoadError(f"cannot read {str(split_file)!r}: {e}") from e
+    if not isinstance(split, dict):
+        raise RunLoadError(f"{str(split_file)!r} must hold a JSON object, got {type(split)}")
+    data = ckpt_file.read_bytes()  # hashed and loaded from the same bytes
+    try:
+        ckpt = checkpoint_from_bytes(data, ckpt_file)
+    except CheckpointError as e:
+        raise RunLoadError(str(e)) from e
+    tcn = TCN(cfg.tcn)
+    try:
+        tcn.load_state_dict(ckpt["model"])
+    except (RuntimeError, TypeError, AttributeError) as e:
+        raise RunLoadError(
+            f"the weights in {str(ckpt_file)!r} do not fit the TCN of {str(cfg_file)!r}: {e}"
+        ) from e
+    stored = Mask(masks, learnable=False)
+    try:
+        stored.load_state_dict(ckpt["mask"])
+    except (RuntimeError, TypeError, AttributeError) as e:
+        raise RunLoadError(
+            f"the masks in {str(ckpt_file)!r} do not fit {str(mask_file)!r}: {e}"
+        ) from e
+    _check_masks_match(masks, stored.to_params(), mask_file, ckpt_file)
+    tcn.to(device)
+    return TrainedRun(
+        run_dir=run,
+        decoder=RunDecoder(tcn, cfg, masks, run),
+        masks=masks,
+        geometry=cfg.geometry,
+        split=split,
+        config=cfg,
+        checkpoint_sha256=hashlib.sha256(data).hexdigest(),
+        masks_sha256=mask_params_sha256(masks),
+    )
+
+
+def fab_speed_decoder(decoder: RunDecoder) -> Callable[[np.ndarray, np.ndarray, float], np.ndarray]:
+    """The run's TCN as a :mod:`mask_fab.montecarlo` decoder: ``(s_cos, s_sin, fs_hz) ->
+    speed`` with (B, T) differential volts, T the run's window and fs its 1 kHz rate."""
+    rate_hz = 1000.0  # the decoder rate of every run (DESIGN.md)
+
+    def decode(s_cos, s_sin, fs_hz):
+        if not math.isclose(float(fs_hz), rate_hz):
+            raise ValueError(f"the run's decoder reads {rate_hz:g} Hz windows, got {fs_hz} Hz")
+        speed, _ = decoder.predict(np.stack([np.asarray(s_cos), np.asarray(s_sin)], axis=1))
+        return speed
+
+    return decode
