@@ -84,22 +84,22 @@ class ResolvedRun:
         mask: the optics Mask the signals are simulated with (built from ``masks``).
         geometry: the sensor geometry.
         name: the run folder, or ``analytical``.
-        test_textures: the run's held-out textures (from its config); None: the built-in
-            set's test split.
         masks: the mask parameters of ``mask``.
         decoder_sha256: content hash of the decoder (the checkpoint file's sha256 for a
             trained run; of the decoder's settings for ``analytical``).
         masks_sha256: :func:`codesign.run.mask_params_sha256` of ``masks``.
+        test_textures: the run's held-out textures (from its config); None: the built-in
+            set's test split.
     """
 
     decoder: SpeedDecoder
     mask: object  # optics.masks.Mask
     geometry: SensorGeometry
     name: str
+    masks: object  # optics.masks.MaskParams
+    decoder_sha256: str
+    masks_sha256: str
     test_textures: tuple | None = None
-    masks: object = None  # optics.masks.MaskParams
-    decoder_sha256: str = ""
-    masks_sha256: str = ""
 
 
 def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
@@ -134,10 +134,10 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
         tr.mask(),
         tr.geometry,
         tr.name,
-        _run_test_textures(tr.config),
         masks=tr.masks,
         decoder_sha256=tr.checkpoint_sha256,
         masks_sha256=tr.masks_sha256,
+        test_textures=_run_test_textures(tr.config),
     )
 
 
