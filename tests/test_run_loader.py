@@ -160,6 +160,7 @@ BROKEN = (
 )
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # the 'pickle with code' case
 @pytest.mark.parametrize("what", BROKEN)
 def test_each_missing_or_damaged_piece_is_an_error_naming_its_file(run_dir, tmp_path, what):
     run = _copy(run_dir, tmp_path)
@@ -327,13 +328,28 @@ def test_check_mask_run_uses_the_runs_decoder(run_dir, capsys):
 def test_export_mask_run_prints_the_runs_masks_with_its_decoder(run_dir, tmp_path, capsys):
     out = tmp_path / "m.svg"
     argv = ["export-mask", "--run", str(run_dir), "--process", "inkjet", "--out", str(out)]
-    rc = mvio([*argv, "--mc-samples", "1"])
+    rc = mvio([*argv, "--mc-samples", "1", "--h-nom-m", "0.05"])
     text = capsys.readouterr().out
     assert rc == 0 and out.exists()
     assert "speed RMSE" in text and f"TCN of {run_dir}" in text
     from mask_fab.export import read_svg_design
 
-    assert read_svg_design(out).params.xi0 == pytest.approx(XI0)
+    d = read_svg_design(out)
+    assert d.params.xi0 == pytest.approx(XI0) and d.params.sigma == pytest.approx(SIGMA)
+    assert d.geometry.h_nom_m == 0.05  # the run's geometry, with the override
     # --run decodes with the run's own TCN: another decoder is refused, by name
     rc = mvio([*argv, "--decoder", "analytic"])
     assert rc == 2 and "--decoder" in capsys.readouterr().err
+
+
+def test_mask_fab_alone_has_no_run_loader(run_dir):
+    # mask_fab does not import codesign: without the loader mvio passes in, --run is refused
+    import argparse
+
+    from mask_fab import cli as mf_cli
+
+    parser = argparse.ArgumentParser(prog="mvio")
+    mf_cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["check-mask", "--run", str(run_dir)])
+    with pytest.raises(ValueError, match="trained-run loader"):
+        args.func(args)
