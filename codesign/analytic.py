@@ -58,6 +58,9 @@ class AnalyticalDecoder:
         static_sigma_m_s: standard deviation reported for a window read as standing still.
         sigma_floor_m_s: added in quadrature to every reported standard deviation (no
             estimate is claimed better than this), m/s.
+        window_samples: the window length the odometry pipeline cuts for this decoder
+            (``odometry.decoder.SpeedDecoder``), samples at ``rate_hz`` (>= 2; the estimator
+            itself reads any length).
     """
 
     xi0: float = 6.0
@@ -70,6 +73,7 @@ class AnalyticalDecoder:
     weights: str = "flat"
     static_sigma_m_s: float = 0.005
     sigma_floor_m_s: float = 1e-4
+    window_samples: int = 1000
 
     def __post_init__(self) -> None:
         if (
@@ -83,14 +87,15 @@ class AnalyticalDecoder:
             )
         if (
             int(self.span) < 2
+            or int(self.window_samples) < 2
             or self.direction not in (-1.0, 1.0)
             or self.centre not in CENTRES
             or self.weights not in WEIGHTS
         ):
             raise ValueError(
-                f"AnalyticalDecoder: span >= 2, direction +-1, centre in {CENTRES}, weights in "
-                f"{WEIGHTS}; got {self.span!r}, {self.direction!r}, {self.centre!r}, "
-                f"{self.weights!r}"
+                f"AnalyticalDecoder: span >= 2, window_samples >= 2, direction +-1, centre in "
+                f"{CENTRES}, weights in {WEIGHTS}; got {self.span!r}, {self.window_samples!r}, "
+                f"{self.direction!r}, {self.centre!r}, {self.weights!r}"
             )
 
     @property

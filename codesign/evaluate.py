@@ -32,26 +32,22 @@ from typing import Protocol
 
 import numpy as np
 
+from odometry import baselines as bl
+from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
+from odometry.metrics import ATE_ALIGN_DEFAULT, evaluate_pair, write_estimate_tum, write_tum
+from odometry.pipeline import Decoded, decode_signals, odometry_from_decoded
+from odometry.signal_proc import (
+    STRIDE_MS,
+    UPDATE_RATES_HZ,
+    GateSettings,
+    PreprocessSettings,
+    estimate_times,
+)
 from optics.geometry import SensorGeometry
 from optics.io import atomic_write_text, save_npz_atomic
 from optics.trajectory import Trajectory
 
-from . import baselines as bl
 from .analytic import AnalyticalDecoder
-from .metrics import ATE_ALIGN_DEFAULT, evaluate_pair, write_tum
-from .odometry import GyroModel, estimate_gyro_bias, fuse_speed_gyro, pose_at, simulate_gyro
-from .signal_proc import (
-    STRIDE_MS,
-    UPDATE_RATES_HZ,
-    WINDOW_SAMPLES,
-    GateSettings,
-    PreprocessSettings,
-    estimate_times,
-    extract_windows,
-    gate_and_median,
-    preprocess,
-    window_end_indices,
-)
 
 FLOW_RESOLUTIONS: tuple[int, ...] = (256, 128, 64, 32, 16, 8, 4, 2)
 OURS_MEAS_PER_S = 4 * 1000
@@ -421,46 +417,6 @@ def toy_signals(traj, scenario, mask, geometry, seed, amplitude=0.05, noise_v=17
 
 
 # --------------------------------------------------------------------------- per-run work
-def predict_all(decoder, s_cos, s_sin, end_idx, batch: int = 256, progress=None):
-    """Decoder outputs for windows ending at ``end_idx`` (in batches)."""
-    speed = np.empty(end_idx.size)
-    logvar = np.empty(end_idx.size)
-    for i in range(0, end_idx.size, batch):
-        sl = slice(i, i + batch)
-        w = extract_windows(s_cos, s_sin, end_idx[sl])
-        sp, lv = decoder.predict(w)
-        speed[sl] = np.asarray(sp, dtype=np.float64).reshape(-1)
-        logvar[sl] = np.asarray(lv, dtype=np.float64).reshape(-1)
-        if progress is not None:
-            progress(min(i + batch, end_idx.size), end_idx.size)
-    return speed, logvar
-
-
-def ours_odometry(t_sig, end_idx, speed, logvar, rate, gate, gyro, start_pose, t0=None, t1=None):
-    """4-Pixel + IMU at ``rate`` from the shared 1 kHz predictions."""
-    stride = STRIDE_MS[rate]
-    first = WINDOW_SAMPLES - 1
-    sel = (end_idx - first) % stride == 0
-    tk, vk, keep = gate_and_median(
-        estimate_times(t_sig, end_idx[sel]), speed[sel], logvar[sel], gate
-    )
-    if tk.size == 0:
-        raise EvaluationError(f"every {rate} Hz estimate was gated out (threshold too low?)")
-    gt, gw, bias = gyro
-    est = fuse_speed_gyro(
-        tk,
-        vk,
-        gt,
-        gw,
-        start_pose=start_pose,
-        gyro_bias_rad_s=bias,
-        t_start_s=t0,
-        t_end_s=t1,
-        source=f"ours{rate}",
-    )
-    return est, float(keep.mean())
-
-
 def _crop(traj: Trajectory, t0: float, t1: float) -> Trajectory:
     sel = (traj.t_s >= t0 - 1e-9) & (traj.t_s <= t1 + 1e-9)
     return Trajectory(
@@ -489,10 +445,11 @@ def evaluate_trajectory(
     ground = heldout_ground(spec.seed, cfg.mosaic_tile_m, run.test_textures)
     cache = out_dir / "cache"
     pred_file = cache / f"{spec.ident}_pred.npz"
+    window = int(run.decoder.window_samples)
     # --- signals and decoder predictions at 1 kHz (the union of every rate's windows)
     if pred_file.exists():
         with np.load(pred_file) as z:
-            t_sig, end_idx, speed, logvar = z["t"], z["end_idx"], z["speed"], z["logvar"]
+            dec = Decoded(z["t"], z["end_idx"], z["speed"], z["logvar"], window)
     else:
         say("signals")
         if signal_source is None:
@@ -502,19 +459,15 @@ def evaluate_trajectory(
                 det = simulator_signals(traj, spec.scenario, run.mask, geo, spec.seed, ground)
         else:
             det = signal_source(traj, spec.scenario, run.mask, geo, spec.seed)
-        pre = preprocess(traj.t_s, det, replace(cfg.preprocess, mains_hz=spec.scenario.mains_hz))
-        t_sig = pre["t"]
-        n = t_sig.size
-        end_idx = np.unique(
-            np.concatenate([window_end_indices(n, STRIDE_MS[r]) for r in cfg.rates])
+        say("decoding")
+        pre = replace(cfg.preprocess, mains_hz=spec.scenario.mains_hz)
+        dec = decode_signals(traj.t_s, det, run.decoder, pre, cfg.rates, cfg.batch)
+        save_npz_atomic(
+            pred_file, t=dec.t_s, end_idx=dec.end_idx, speed=dec.speed_m_s, logvar=dec.logvar
         )
-        say(f"decoding {end_idx.size} windows")
-        speed, logvar = predict_all(run.decoder, pre["s_cos"], pre["s_sin"], end_idx, cfg.batch)
-        save_npz_atomic(pred_file, t=t_sig, end_idx=end_idx, speed=speed, logvar=logvar)
     # --- gyro, shared by ours and the baselines
     gt, gw = simulate_gyro(traj, spec.scenario.gyro, seed=spec.seed + 1)
     bias = estimate_gyro_bias(gt, gw, static_duration_s=spec.scenario.static_s - 0.1)
-    gyro = (gt, gw, bias)
     start = pose_at(traj, traj.t_s[0])
     tum = out_dir / "tum" / spec.ident
     write_tum(tum / "reference.tum", ref)
@@ -535,27 +488,28 @@ def evaluate_trajectory(
     }
     say("odometry")
     for rate in cfg.rates:
-        est, kept = ours_odometry(t_sig, end_idx, speed, logvar, rate, cfg.gate, gyro, start)
+        res = odometry_from_decoded(dec, rate, cfg.gate, gt, gw, bias, start_pose=start)
+        est = res.poses
         m = evaluate_pair(est, ref)
-        m["kept_fraction"] = kept
+        m["kept_fraction"] = res.kept_fraction
         rec["methods"][f"ours_{rate}hz"] = m
-        write_tum(tum / f"ours_{rate}hz.tum", est, t_s=ref.t_s)
+        write_estimate_tum(tum / f"ours_{rate}hz.tum", est, ref)
         plots[f"ours_{rate}_x"] = np.interp(ref.t_s, est.t_s, est.x_m)
         plots[f"ours_{rate}_y"] = np.interp(ref.t_s, est.t_s, est.y_m)
     # speed trace for the plot: the highest evaluated rate, thinned to <= 100 Hz
     r_hi = max(cfg.rates)
-    sel = (end_idx - (WINDOW_SAMPLES - 1)) % STRIDE_MS[r_hi] == 0
+    sel = dec.at_rate(r_hi)
     step = max(1, int(round(r_hi / 100)))
-    plots["speed_t"] = estimate_times(t_sig, end_idx[sel])[::step]
-    plots["speed_v"] = speed[sel][::step]
-    plots["speed_logvar"] = logvar[sel][::step]
+    plots["speed_t"] = estimate_times(dec.t_s, dec.end_idx[sel])[::step]
+    plots["speed_v"] = dec.speed_m_s[sel][::step]
+    plots["speed_logvar"] = dec.logvar[sel][::step]
     # --- encoders (same run, same gyro)
     te, ws = bl.simulate_wheel_encoders(traj, spec.scenario.robot, seed=spec.seed + 2)
     enc = bl.encoder_odometry(te, ws, spec.scenario.robot.track_width_m, start_pose=start)
     enc_imu = bl.encoder_imu_odometry(te, ws, gt, gw, bias, start_pose=start)
     for name, est in (("encoders", enc), ("encoders_imu", enc_imu)):
         rec["methods"][name] = evaluate_pair(est, ref)
-        write_tum(tum / f"{name}.tum", est, t_s=ref.t_s)
+        write_estimate_tum(tum / f"{name}.tum", est, ref)
     plots["enc_imu_x"] = np.interp(ref.t_s, enc_imu.t_s, enc_imu.x_m)
     plots["enc_imu_y"] = np.interp(ref.t_s, enc_imu.t_s, enc_imu.y_m)
     # --- optical flow on a segment (indoor runs), with ours at 30 Hz on the same segment
@@ -565,12 +519,12 @@ def evaluate_trajectory(
         seg_ref = _crop(ref, t0, t1)
         p0 = pose_at(traj, t0)
         rate = FLOW_RATE_OURS_HZ if FLOW_RATE_OURS_HZ in cfg.rates else min(cfg.rates)
-        ours_seg, _ = ours_odometry(
-            t_sig, end_idx, speed, logvar, rate, cfg.gate, gyro, p0, t0=t0, t1=t1
-        )
+        ours_seg = odometry_from_decoded(
+            dec, rate, cfg.gate, gt, gw, bias, start_pose=p0, t_start_s=t0, t_end_s=t1
+        ).poses
         rec["flow"]["segment_s"] = [t0, t1]
         rec["flow"]["ours"] = {**evaluate_pair(ours_seg, seg_ref), "rate_hz": rate}
-        write_tum(tum / f"ours_{rate}hz_flowsegment.tum", ours_seg, t_s=seg_ref.t_s)
+        write_estimate_tum(tum / f"ours_{rate}hz_flowsegment.tum", ours_seg, seg_ref)
         tf = np.arange(t0, t1 + 1e-9, 1.0 / 30.0)
         for res in cfg.flow_resolutions:
             say(f"flow {res}x{res}")
@@ -583,7 +537,7 @@ def evaluate_trajectory(
                 **evaluate_pair(est, seg_ref),
                 "measurements_per_s": cam.measurements_per_s,
             }
-            write_tum(tum / f"flow_{res}.tum", est, t_s=seg_ref.t_s)
+            write_estimate_tum(tum / f"flow_{res}.tum", est, seg_ref)
     save_npz_atomic(cache / f"{spec.ident}_plot.npz", **plots)
     return rec
 

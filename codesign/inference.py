@@ -3,7 +3,7 @@
     dec = load_run_decoder("runs/robot")
     speed, logvar = dec.predict(windows)    # windows: (B, 2, 1000) np.ndarray of volts
 
-``windows`` are (s_cos, s_sin) in volts at 1 kHz (:func:`codesign.signal_proc.extract_windows`
+``windows`` are (s_cos, s_sin) in volts at 1 kHz (:func:`odometry.signal_proc.extract_windows`
 makes them); each window is made zero-mean per channel here as well (idempotent), as in
 training. ``speed`` (B,) is the forward speed in m/s, ``logvar`` (B,) the log of its
 predicted variance in (m/s)^2, both float64 numpy arrays. The decoder also carries what the

@@ -8,7 +8,7 @@ import pytest
 
 from codesign import evaluate as ev
 from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
-from codesign.metrics import read_tum
+from odometry.metrics import read_tum
 
 
 def _cfg(**kw):

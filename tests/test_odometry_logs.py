@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from codesign.logs import LogError, RecordingLog, load_log, save_log
+from odometry.logs import LogError, RecordingLog, load_log, save_log
 from optics.io import save_npz_atomic
 
 

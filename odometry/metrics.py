@@ -1,13 +1,21 @@
 """Trajectory metrics: ATE (with or without SE(2) alignment), endpoint drift, TUM files.
 
+* Association (:func:`on_reference`, the one join between an estimate and its reference):
+  the estimate's poses linearly interpolated at the reference timestamps that lie within the
+  estimate's own time span. Reference samples outside that span are dropped, never filled by
+  holding the estimate's first or last pose.
 * ATE: root-mean-square of the position errors ||p_est(t_i) - p_ref(t_i)|| over the
-  reference's timestamps (the estimate is linearly interpolated onto them). With
-  ``align=True`` the estimate is first moved by the rigid SE(2) motion (rotation about z and
-  translation, no scale) that minimises that RMSE (Umeyama / Kabsch), as ``evo_ape -a`` does.
-  The default is **aligned** (``ATE_ALIGN_DEFAULT``); docs/odometry.md says why.
-* Endpoint drift: ||p_est(T) - p_ref(T)|| / L_ref * 100 %, with T the last common time and
-  L_ref the reference's path length, on the trajectories as given (no alignment: both start
-  at the same pose, so the endpoint error is the accumulated odometry error).
+  associated timestamps. With ``align=True`` the estimate is first moved by the rigid SE(2)
+  motion (rotation about z and translation, no scale) that minimises that RMSE
+  (Umeyama / Kabsch). The default is **aligned** (``ATE_ALIGN_DEFAULT``).
+* Agreement with evo: :func:`write_estimate_tum` writes exactly the associated poses, so
+  ``evo_ape tum reference.tum estimate.tum [-a]`` pairs identical timestamps and gives the
+  same number. evo aligns in SE(3); for planar trajectories (z = 0) that equals the SE(2) fit
+  except when the best planar fit is a mirror image (a 180 deg turn about an in-plane axis
+  is a proper 3-D rotation): then evo's ATE is the smaller one (docs/odometry.md).
+* Endpoint drift: ||p_est(T) - p_ref(T)|| / L_ref * 100 %, with T the last associated time
+  and L_ref the reference's path length up to it, on the trajectories as given (no alignment:
+  both start at the same pose, so the endpoint error is the accumulated odometry error).
 * TUM: ``t x y z qx qy qz qw`` per line, z = 0, the quaternion a rotation by yaw about z.
 """
 
@@ -32,22 +40,39 @@ def path_length(traj: Trajectory) -> float:
     return float(np.sum(np.hypot(np.diff(traj.x_m), np.diff(traj.y_m))))
 
 
-def associate(est: Trajectory, ref: Trajectory, max_gap_s: float = 1e-6):
-    """Positions of ``est`` interpolated at the reference times they both cover.
+TIME_TOL_S = 1e-6
+"""Reference timestamps this close outside the estimate's span still count as inside it."""
 
-    Returns ``(t (M,), p_est (M, 2), p_ref (M, 2))`` for the reference samples within the
-    estimate's time span (extended by ``max_gap_s``).
-    """
-    sel = (ref.t_s >= est.t_s[0] - max_gap_s) & (ref.t_s <= est.t_s[-1] + max_gap_s)
+
+def _common_span(est: Trajectory, ref: Trajectory) -> np.ndarray:
+    sel = (ref.t_s >= est.t_s[0] - TIME_TOL_S) & (ref.t_s <= est.t_s[-1] + TIME_TOL_S)
     if sel.sum() < 2:
         raise MetricsError(
             f"{est.source} and {ref.source} share fewer than 2 timestamps "
             f"(est {est.t_s[0]:.3f}..{est.t_s[-1]:.3f} s, ref {ref.t_s[0]:.3f}..{ref.t_s[-1]:.3f})"
         )
+    return sel
+
+
+def on_reference(est: Trajectory, ref: Trajectory) -> tuple[Trajectory, Trajectory]:
+    """The association: ``(est at the common reference timestamps, ref at those timestamps)``.
+
+    The estimate is interpolated linearly (yaw unwrapped) at every reference timestamp inside
+    its own span; reference samples outside it are left out of both.
+    """
+    sel = _common_span(est, ref)
     t = ref.t_s[sel]
-    pe = np.stack([np.interp(t, est.t_s, est.x_m), np.interp(t, est.t_s, est.y_m)], axis=1)
-    pr = np.stack([ref.x_m[sel], ref.y_m[sel]], axis=1)
-    return t, pe, pr
+    yaw = np.unwrap(est.yaw_rad)
+    f = lambda a: np.interp(t, est.t_s, a)  # noqa: E731
+    e = Trajectory(t, f(est.x_m), f(est.y_m), f(yaw), f(est.h_m), source=est.source)
+    r = Trajectory(t, ref.x_m[sel], ref.y_m[sel], ref.yaw_rad[sel], ref.h_m[sel], source=ref.source)
+    return e, r
+
+
+def associate(est: Trajectory, ref: Trajectory):
+    """Associated positions: ``(t (M,), p_est (M, 2), p_ref (M, 2))`` (see :func:`on_reference`)."""
+    e, r = on_reference(est, ref)
+    return e.t_s, np.stack([e.x_m, e.y_m], 1), np.stack([r.x_m, r.y_m], 1)
 
 
 def align_se2(p_est, p_ref):
@@ -73,13 +98,11 @@ def ate(est: Trajectory, ref: Trajectory, align: bool = ATE_ALIGN_DEFAULT) -> fl
 
 def endpoint_drift_percent(est: Trajectory, ref: Trajectory) -> float:
     """Endpoint error as a percentage of the reference path length over the common span."""
-    t, pe, pr = associate(est, ref)
-    sel = (ref.t_s >= t[0]) & (ref.t_s <= t[-1])
-    seg = Trajectory(ref.t_s[sel], ref.x_m[sel], ref.y_m[sel], ref.yaw_rad[sel], ref.h_m[sel])
-    length = path_length(seg)
+    e, r = on_reference(est, ref)
+    length = path_length(r)
     if length <= 0:
         raise MetricsError(f"reference {ref.source} does not move: drift is undefined")
-    return float(100.0 * np.linalg.norm(pe[-1] - pr[-1]) / length)
+    return float(100.0 * np.hypot(e.x_m[-1] - r.x_m[-1], e.y_m[-1] - r.y_m[-1]) / length)
 
 
 def evaluate_pair(est: Trajectory, ref: Trajectory) -> dict:
@@ -104,14 +127,15 @@ def tum_text(t_s, x_m, y_m, yaw_rad) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_tum(path: str | Path, traj: Trajectory, t_s=None) -> Path:
-    """Write ``traj`` (optionally interpolated at ``t_s``) as a TUM file, atomically."""
-    if t_s is not None:
-        t = np.asarray(t_s, dtype=np.float64)
-        yaw = np.unwrap(traj.yaw_rad)
-        f = lambda a: np.interp(t, traj.t_s, a)  # noqa: E731
-        return atomic_write_text(path, tum_text(t, f(traj.x_m), f(traj.y_m), f(yaw)))
+def write_tum(path: str | Path, traj: Trajectory) -> Path:
+    """Write ``traj``'s poses as a TUM file, atomically."""
     return atomic_write_text(path, tum_text(traj.t_s, traj.x_m, traj.y_m, traj.yaw_rad))
+
+
+def write_estimate_tum(path: str | Path, est: Trajectory, ref: Trajectory) -> Path:
+    """Write ``est`` at its association with ``ref`` (:func:`on_reference`): the poses the
+    metrics compare, so evo run on this file and ``ref``'s gives the same ATE."""
+    return write_tum(path, on_reference(est, ref)[0])
 
 
 def read_tum(path: str | Path, h_m: float = 0.06) -> Trajectory:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from codesign.signal_proc import (
+from odometry.signal_proc import (
     STRIDE_MS,
     GateSettings,
     SignalError,

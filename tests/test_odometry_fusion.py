@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from codesign.odometry import (
+from odometry.fusion import (
     GyroModel,
     OdometryError,
     detect_static,

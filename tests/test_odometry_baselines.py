@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from codesign.baselines import (
+from odometry.baselines import (
     DownwardCamera,
     SkidSteerRobot,
     block_match,
@@ -16,7 +16,7 @@ from codesign.baselines import (
     render_frames,
     simulate_wheel_encoders,
 )
-from codesign.odometry import integrate_unicycle
+from odometry.fusion import integrate_unicycle
 from optics.textures import Texture, builtin_texture
 from optics.trajectory import straight_run
 

@@ -38,7 +38,7 @@ from scipy.signal import lfilter
 
 from optics.trajectory import Trajectory
 
-from .odometry import fuse_speed_gyro, integrate_unicycle
+from .fusion import fuse_speed_gyro, integrate_unicycle
 
 
 class BaselineError(ValueError):
