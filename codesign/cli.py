@@ -15,6 +15,7 @@ SUBCOMMAND_MODULES = (
     "optics.cli",
     "mask_fab.cli",
     "codesign.eval_cli",
+    "codesign.odometry_cli",
     "codesign.train_cli",
     "scenes.cli",
     "codesign.demo_cli",

@@ -5,14 +5,15 @@
   estimate's own time span. Reference samples outside that span are dropped, never filled by
   holding the estimate's first or last pose.
 * ATE: root-mean-square of the position errors ||p_est(t_i) - p_ref(t_i)|| over the
-  associated timestamps. With ``align=True`` the estimate is first moved by the rigid SE(2)
-  motion (rotation about z and translation, no scale) that minimises that RMSE
-  (Umeyama / Kabsch). The default is **aligned** (``ATE_ALIGN_DEFAULT``).
+  associated timestamps. With ``align=True`` the estimate is first moved by the rigid
+  motion (no scale) that minimises that RMSE: evo's SE(3) Umeyama fit (``evo_ape -a``),
+  which for planar points is a rotation about z or a half turn about an in-plane axis (a
+  mirror image of the plane), plus a translation (:func:`align_planar`). The default is
+  **aligned** (``ATE_ALIGN_DEFAULT``). A mirrored estimate (wrong sign of the yaw rate)
+  thus has a small aligned ATE, as in evo; its unaligned ATE and drift show the error.
 * Agreement with evo: :func:`write_estimate_tum` writes exactly the associated poses, so
   ``evo_ape tum reference.tum estimate.tum [-a]`` pairs identical timestamps and gives the
-  same number. evo aligns in SE(3); for planar trajectories (z = 0) that equals the SE(2) fit
-  except when the best planar fit is a mirror image (a 180 deg turn about an in-plane axis
-  is a proper 3-D rotation): then evo's ATE is the smaller one (docs/odometry.md).
+  same number (docs/odometry.md).
 * Endpoint drift: ||p_est(T) - p_ref(T)|| / L_ref * 100 %, with T the last associated time
   and L_ref the reference's path length up to it, on the trajectories as given (no alignment:
   both start at the same pose, so the endpoint error is the accumulated odometry error).
@@ -76,7 +77,7 @@ def associate(est: Trajectory, ref: Trajectory):
 
 
 def align_se2(p_est, p_ref):
-    """Rigid 2-D motion (R (2,2), t (2,)) minimising sum ||R p_est + t - p_ref||^2."""
+    """Proper rigid 2-D motion (R in SO(2), t) minimising sum ||R p_est + t - p_ref||^2."""
     a = np.asarray(p_est, dtype=np.float64)
     b = np.asarray(p_ref, dtype=np.float64)
     ma, mb = a.mean(axis=0), b.mean(axis=0)
@@ -87,11 +88,28 @@ def align_se2(p_est, p_ref):
     return r, mb - r @ ma
 
 
+def align_planar(p_est, p_ref):
+    """The rigid motion of space that best maps planar points ``p_est`` onto ``p_ref``.
+
+    This is evo's SE(3) Umeyama fit (``evo_ape -a``) of positions with z = 0: a rotation
+    about z, or a half turn about an in-plane axis (which mirrors the plane, as a proper
+    3-D rotation), plus a translation. Its 2-D block is the orthogonal Procrustes solution
+    R = U V^T of the cross-covariance U S V^T, without Kabsch's determinant correction
+    (the third, zero singular direction absorbs it). Returns (R (2, 2) in O(2), t (2,)).
+    """
+    a = np.asarray(p_est, dtype=np.float64)
+    b = np.asarray(p_ref, dtype=np.float64)
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((b - mb).T @ (a - ma) / a.shape[0])
+    r = u @ vt
+    return r, mb - r @ ma
+
+
 def ate(est: Trajectory, ref: Trajectory, align: bool = ATE_ALIGN_DEFAULT) -> float:
     """Absolute trajectory error (RMSE of positions, m); see the module docstring."""
     _, pe, pr = associate(est, ref)
     if align:
-        r, t = align_se2(pe, pr)
+        r, t = align_planar(pe, pr)
         pe = pe @ r.T + t
     return float(np.sqrt(np.mean(np.sum((pe - pr) ** 2, axis=1))))
 

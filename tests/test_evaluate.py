@@ -11,6 +11,22 @@ from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
 from odometry.metrics import read_tum
 
 
+def _evo_ape(ref_file, est_file, align: bool) -> float:
+    """``evo_ape tum ref_file est_file [-a]`` through evo's Python API."""
+    from evo.core import metrics as evo_metrics
+    from evo.core import sync
+    from evo.tools import file_interface
+
+    tr = file_interface.read_tum_trajectory_file(str(ref_file))
+    te = file_interface.read_tum_trajectory_file(str(est_file))
+    tr, te = sync.associate_trajectories(tr, te)
+    if align:
+        te.align(tr, correct_scale=False)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((tr, te))
+    return float(ape.get_statistic(evo_metrics.StatisticsType.rmse))
+
+
 def _cfg(**kw):
     base = dict(
         n_indoor=1,
@@ -89,13 +105,13 @@ def test_interrupted_trajectory_resumes_from_its_predictions(tmp_path, monkeypat
     cfg = _cfg(n_outdoor=0, flow_resolutions=())
     run = resolve_run("analytical")
     calls = {"n": 0}
-    real = ev.predict_all
+    real = ev.decode_signals
 
     def counting(*a, **k):
         calls["n"] += 1
         return real(*a, **k)
 
-    monkeypatch.setattr(ev, "predict_all", counting)
+    monkeypatch.setattr(ev, "decode_signals", counting)
     out = tmp_path / "ev"
     real_enc = ev.bl.simulate_wheel_encoders
 
@@ -143,9 +159,23 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert [r["environment"] for r in s["trajectories"]] == ["indoor", "outdoor"]
     assert s["config"]["signals"] == "simulator"
-    m = s["trajectories"][0]["methods"]
-    assert set(m) == {"ours_30hz", "encoders", "encoders_imu"}
-    assert all(np.isfinite(v["ate_aligned_m"]) for v in m.values())
+    for rec in s["trajectories"]:
+        m = rec["methods"]
+        assert set(m) == {"ours_30hz", "encoders", "encoders_imu"}
+        # simulated signals through the whole chain: the decoded speed follows the
+        # reference (a wrong sign or a time shift would decorrelate it) and the trajectory
+        # stays within 10 % of the path length of the reference (2.3 % and 6.6 % measured)
+        with np.load(out / "cache" / f"{rec['id']}_plot.npz") as z:
+            v_ref = np.interp(z["speed_t"], z["ref_t"], z["ref_v"])
+            assert np.corrcoef(z["speed_v"], v_ref)[0, 1] > 0.8
+        ours = m["ours_30hz"]
+        assert ours["ate_unaligned_m"] < 0.1 * ours["ref_length_m"]
+        # every ATE in the summary is evo's on the TUM files written
+        tum = out / "tum" / rec["id"]
+        for name, v in m.items():
+            for align, key in ((True, "ate_aligned_m"), (False, "ate_unaligned_m")):
+                evo = _evo_ape(tum / "reference.tum", tum / f"{name}.tum", align)
+                assert evo == pytest.approx(v[key], rel=1e-6, abs=1e-9), (rec["id"], name, key)
     # everything under --out
     assert {p.name for p in out.iterdir()} == {
         "cache",

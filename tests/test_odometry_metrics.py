@@ -7,6 +7,7 @@ from odometry.fusion import integrate_unicycle
 from odometry.metrics import (
     ATE_ALIGN_DEFAULT,
     MetricsError,
+    align_planar,
     align_se2,
     ate,
     endpoint_drift_percent,
@@ -161,14 +162,45 @@ def test_holding_the_last_pose_is_what_made_evo_disagree(tmp_path):
     assert n == np.sum((ref.t_s >= est.t_s[0]) & (ref.t_s <= est.t_s[-1])) < ref.t_s.size
 
 
-def test_evo_forgives_a_mirrored_estimate_that_se2_does_not(tmp_path):
-    # evo's SE(3) Umeyama on planar points may turn the estimate over (180 deg about an
+def test_aligned_ate_turns_a_mirror_image_over_as_evo_does(tmp_path):
+    # evo's SE(3) Umeyama on planar points may turn the estimate over (a half turn about an
     # in-plane axis, a proper rotation in 3-D): a mirror image (wrong sign of the yaw rate)
-    # then scores near zero, while the SE(2) ATE keeps the error
+    # scores near zero aligned, in evo and here; a proper SE(2) fit cannot undo it, and the
+    # unaligned ATE keeps the error
     pytest.importorskip("evo")
     ref = _loop()
     mirror = Trajectory(ref.t_s, ref.x_m, -ref.y_m, -ref.yaw_rad, ref.h_m)
     write_tum(tmp_path / "ref.tum", ref)
     write_estimate_tum(tmp_path / "m.tum", mirror, ref)
     assert _evo_ape(tmp_path / "ref.tum", tmp_path / "m.tum", True) < 1e-6
-    assert ate(mirror, ref, align=True) > 1.0
+    assert ate(mirror, ref, align=True) < 1e-6
+    assert ate(mirror, ref, align=False) > 1.0
+    pm, pr = np.stack([mirror.x_m, mirror.y_m], 1), np.stack([ref.x_m, ref.y_m], 1)
+    r, t = align_se2(pm, pr)
+    assert np.sqrt(np.mean(np.sum((pm @ r.T + t - pr) ** 2, 1))) > 1.0
+    r, t = align_planar(pm, pr)
+    np.testing.assert_allclose(r, [[1, 0], [0, -1]], atol=1e-9)
+
+
+def test_planar_alignment_is_evo_s_on_a_nearly_straight_noisy_path(tmp_path):
+    # nearly straight: the mirror about the path's axis fits about as well as the path, and
+    # noise decides which one is best; the proper SE(2) fit then differs from evo's
+    pytest.importorskip("evo")
+    rng = np.random.default_rng(5)
+    t = np.linspace(0, 10, 501)
+    ref = integrate_unicycle(t, 0.1, 0.0002)
+    est = Trajectory(
+        t,
+        ref.x_m + 0.004 * rng.normal(size=t.size),
+        ref.y_m + 0.004 * rng.normal(size=t.size),
+        ref.yaw_rad,
+        ref.h_m,
+    )
+    write_tum(tmp_path / "ref.tum", ref)
+    write_estimate_tum(tmp_path / "e.tum", est, ref)
+    evo = _evo_ape(tmp_path / "ref.tum", tmp_path / "e.tum", True)
+    assert ate(est, ref) == pytest.approx(evo, rel=1e-7)
+    pe, pr = np.stack([est.x_m, est.y_m], 1), np.stack([ref.x_m, ref.y_m], 1)
+    r, t = align_se2(pe, pr)
+    se2 = np.sqrt(np.mean(np.sum((pe @ r.T + t - pr) ** 2, 1)))
+    assert se2 > evo * (1 + 1e-4)  # this seed's best fit is the mirror (measured: 5e-4)
