@@ -85,3 +85,26 @@ def test_decoders_follow_the_protocol_and_others_get_a_clear_error():
         run_odometry(_log(duration_s=0.5), ConstantDecoder(0.1))
     with pytest.raises(OdometryError, match="rate_hz must be one of"):
         OdometrySettings(rate_hz=50)
+
+
+def test_odometry_imports_optics_only():
+    import ast
+    from pathlib import Path
+
+    import odometry
+
+    ours = {"optics", "scenes", "mask_fab", "codesign", "odometry"}
+    found = {}
+    for f in Path(odometry.__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module]
+            else:
+                continue
+            for n in names:
+                if n.split(".")[0] in ours:
+                    found.setdefault(n.split(".")[0], set()).add(f.name)
+    assert set(found) <= {"optics", "odometry"}, found
+    assert "optics" in found
