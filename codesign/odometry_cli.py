@@ -90,7 +90,7 @@ def run_odometry_command(args) -> int:
     if out.metrics is not None:
         m = out.metrics
         print(
-            f"ATE {m['ate_aligned_m']:.4f} m (SE(2)-aligned), {m['ate_unaligned_m']:.4f} m "
+            f"ATE {m['ate_aligned_m']:.4f} m (aligned as evo_ape -a), {m['ate_unaligned_m']:.4f} m "
             f"(unaligned), drift {m['drift_percent']:.2f} % of {m['ref_length_m']:.2f} m"
         )
     return 0

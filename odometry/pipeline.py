@@ -142,6 +142,9 @@ def decode_signals(
 ) -> Decoded:
     """Pre-process (N, 4) detector volts and decode the union of ``rates_hz``'s windows."""
     decoder = check_decoder(decoder)
+    bad = [r for r in rates_hz if r not in STRIDE_MS]
+    if bad or not len(rates_hz):
+        raise OdometryError(f"rates_hz must be among {sorted(STRIDE_MS)}, got {rates_hz!r}")
     pre = preprocess(t_s, detectors_v, preprocess_settings)
     n, w = pre["t"].size, int(decoder.window_samples)
     if n < w:

@@ -4,8 +4,8 @@ The analytic simulator gives the optical signal at ``sim_rate_hz`` (1 kHz is amp
 signal's content lies below about 100 Hz at robot speeds, and the photodiode blur band-limits
 the rest); it is upsampled band-limited (polyphase) to the DAQ's ``daq_rate_hz``, multiplied
 by the light's mains flicker ``1 + flicker sin(2 pi mains_hz t + phase)`` there, and only then
-goes through the electronics (gain, 175 uV read noise, 16-bit quantisation, clipping), so
-the noise and the flicker are those a 41.6 kHz DAQ sees. The gyro follows
+goes through the electronics (gain, 175 uV read noise, one-LSB 16-bit quantisation noise,
+clipping), so the noise and the flicker are those a 41.6 kHz DAQ sees. The gyro follows
 :class:`~odometry.fusion.GyroModel`; the reference poses are the trajectory at ``ref_rate_hz``.
 """
 
