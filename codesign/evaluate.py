@@ -30,11 +30,11 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from odometry import baselines as bl
+from odometry.decoder import SpeedDecoder
 from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
 from odometry.metrics import ATE_ALIGN_DEFAULT, evaluate_pair, write_estimate_tum, write_tum
 from odometry.pipeline import Decoded, decode_signals, odometry_from_decoded
@@ -63,14 +63,6 @@ class EvaluationError(ValueError):
 
 
 # ------------------------------------------------------------------------------ decoders
-class SpeedDecoder(Protocol):
-    """What the evaluation needs from a trained run."""
-
-    def predict(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, 2, 1000) zero-mean windows -> (speed (B,) m/s, log-variance (B,))."""
-        ...
-
-
 @dataclass(frozen=True)
 class ResolvedRun:
     """A decoder plus the sensor it was trained for (what the suite simulates and decodes).

@@ -20,9 +20,9 @@ from codesign.cli import main as mvio
 from codesign.config import load_config
 from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
 from codesign.run import RunLoadError, fab_speed_decoder, load_run, mask_params_sha256
-from codesign.signal_proc import GateSettings
 from codesign.tcn import TCN
 from codesign.train import CheckpointError, build_mask, load_checkpoint, save_checkpoint
+from odometry.signal_proc import GateSettings
 from optics.io import atomic_write_text
 from optics.masks import FIXED_GABOR, MaskParams
 
