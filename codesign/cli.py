@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 SUBCOMMAND_MODULES = (
     "optics.cli",
@@ -38,6 +39,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+OUR_PACKAGES = ("optics", "codesign", "scenes", "mask_fab")
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _ours(path: str) -> bool:
+    p = Path(path).resolve()
+    return any(p.is_relative_to(_ROOT / pkg) for pkg in OUR_PACKAGES)
+
+
+def is_input_error(e: BaseException) -> bool:
+    """True for an error about the user's input, shown as a message; False for a bug.
+
+    Input errors are the packages' own error classes (ConfigError, TrainError, ...), OS
+    errors (missing, unreadable or locked files), and a ``ValueError`` raised by our own code
+    (a flag checked at the edge). A ``ValueError`` from inside a library (numpy, torch) or
+    any other exception is a bug and keeps its traceback.
+    """
+    import tomllib
+
+    if isinstance(e, OSError | UnicodeDecodeError | tomllib.TOMLDecodeError):
+        return True
+    if type(e).__module__.split(".")[0] in OUR_PACKAGES:
+        return True
+    if isinstance(e, ValueError):
+        tb = e.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        return tb is not None and _ours(tb.tb_frame.f_code.co_filename)
+    return False
+
+
+def _message(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.filename is not None and str(e.filename) not in str(e):
+        return f"{e} ({e.filename})"
+    return str(e) or type(e).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -46,8 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mvio: interrupted; completed outputs are kept, rerun to resume", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError, OSError) as e:
-        print(f"mvio {args.command}: error: {e}", file=sys.stderr)
+    except Exception as e:
+        if not is_input_error(e):
+            raise
+        print(f"mvio {args.command}: error: {_message(e)}", file=sys.stderr)
         return 2
     return int(rc or 0)
 

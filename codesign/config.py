@@ -36,7 +36,7 @@ from pathlib import Path
 import tomllib
 
 from optics.geometry import SensorGeometry
-from optics.io import dumps_toml
+from optics.io import dumps_toml, load_toml
 from optics.masks import INKJET_T_MAX, INKJET_T_MIN, MASK_KINDS, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings
 
@@ -489,9 +489,10 @@ def load_config(path: str | Path) -> Config:
         cand = shipped_config_dir() / f"{p.name}.toml"
         if cand.exists():
             p = cand
-    if not p.exists():
-        raise ConfigError(f"config file not found: {str(path)!r}")
-    return loads_config(p.read_text(), str(p))
+    data = load_toml(p, "config file", ConfigError)
+    if not data:  # all defaults would silently be a full paper-scale run
+        raise ConfigError(f"config file {str(p)!r} is empty (no tables)")
+    return config_from_dict(data, str(p))
 
 
 def shipped_config_dir() -> Path:

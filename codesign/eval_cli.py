@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from optics.cliargs import nonnegative_int, positive_float, positive_int
+
 
 def _ints(text: str) -> tuple[int, ...]:
     try:
@@ -38,12 +40,15 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--n-trajectories",
-        type=int,
+        type=positive_int,
         default=None,
         help="total trajectories (split indoor/outdoor about 7:5)",
     )
     p.add_argument(
-        "--duration-s", type=float, default=None, help="moving duration of each trajectory, s"
+        "--duration-s",
+        type=positive_float,
+        default=None,
+        help="moving duration of each trajectory, s",
     )
     p.add_argument(
         "--rates", type=_ints, default=None, help="update rates in Hz among 1000,100,30,15"
@@ -56,18 +61,20 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--flow-segment-s",
-        type=float,
+        type=positive_float,
         default=None,
         help="length of the optical-flow segment per run, s",
     )
-    p.add_argument("--n-flow", type=int, default=None, help="indoor runs with the flow baseline")
+    p.add_argument(
+        "--n-flow", type=nonnegative_int, default=None, help="indoor runs with the flow baseline"
+    )
     p.add_argument(
         "--max-sigma",
-        type=float,
+        type=positive_float,
         default=None,
         help="drop estimates with predicted std above this (m/s; default 0.05)",
     )
-    p.add_argument("--median", type=int, default=None, help="median filter length (odd)")
+    p.add_argument("--median", type=positive_int, default=None, help="median filter length (odd)")
     p.add_argument(
         "--signals",
         choices=("simulator", "toy"),

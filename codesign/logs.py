@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from optics.io import atomic_write_text, dumps_toml, save_npz_atomic
+from optics.io import atomic_write_text, dumps_toml, load_toml, save_npz_atomic
 from optics.trajectory import Trajectory
 
 WHEEL_ORDER = ("fl", "fr", "rl", "rr")
@@ -209,10 +209,7 @@ def load_log(path: str | Path) -> RecordingLog:
             kw.update(ref_t_s=tr.t_s, ref_xy_yaw=np.stack([tr.x_m, tr.y_m, tr.yaw_rad], 1))
         meta = {}
         if (path / "meta.toml").exists():
-            try:
-                meta = tomllib.loads((path / "meta.toml").read_text())
-            except tomllib.TOMLDecodeError as e:
-                raise LogError(f"{path / 'meta.toml'}: bad TOML: {e}") from e
+            meta = load_toml(path / "meta.toml", "log metadata", LogError)
         return RecordingLog(d[:, 0], d[:, 1:], g[:, 0], g[:, 1], meta=meta, source=src, **kw)
     try:
         with np.load(path, allow_pickle=False) as z:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from optics.cliargs import positive_float, positive_int
+
 from .config import load_config, with_calibration
 
 
@@ -35,10 +37,10 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="experiment TOML (a path, or a shipped name: paper-sim, robot, quick, tiny)",
     )
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--scale", type=float, help="multiply the config's data scale")
+    p.add_argument("--scale", type=positive_float, help="multiply the config's data scale")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--device", help="auto, cpu, cuda or cuda:N (default: the config's)")
-    p.add_argument("--epochs", type=int, help="override [train] epochs")
+    p.add_argument("--epochs", type=positive_int, help="override [train] epochs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--calibration",
@@ -107,7 +109,7 @@ def register(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument(
         "--stop-after",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="STEPS",
         help="stop with a checkpoint after this many steps (resume later)",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from optics.cliargs import positive_float, positive_int
+
 from .checks import CheckSettings
 from .export import (
     FORMATS,
@@ -23,11 +25,13 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--process",
         help=f"process profile: a shipped name ({', '.join(shipped_processes())}) or a TOML file",
     )
-    p.add_argument("--h-nom-m", type=float, help="override the nominal height h_nom (m)")
+    p.add_argument("--h-nom-m", type=positive_float, help="override the nominal height h_nom (m)")
     p.add_argument("--print-side", choices=PRINT_SIDES, help="override the profile's print side")
-    p.add_argument("--mc-samples", type=int, default=40, help="Monte Carlo samples (default 40)")
     p.add_argument(
-        "--quadrature-tol-deg", type=float, default=2.0, help="quadrature tolerance (deg)"
+        "--mc-samples", type=positive_int, default=40, help="Monte Carlo samples (default 40)"
+    )
+    p.add_argument(
+        "--quadrature-tol-deg", type=positive_float, default=2.0, help="quadrature tolerance (deg)"
     )
     p.add_argument(
         "--decoder",

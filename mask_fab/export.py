@@ -10,10 +10,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import tomllib
-
 from optics.geometry import SensorGeometry
-from optics.io import atomic_write_bytes, atomic_write_text
+from optics.io import atomic_write_bytes, atomic_write_text, load_toml
 from optics.masks import MaskParams
 
 from .checks import CheckReport, CheckSettings, run_checks
@@ -35,10 +33,7 @@ def load_geometry_table(path: Path) -> SensorGeometry | None:
     """SensorGeometry from a ``[geometry]`` table of a TOML file, None when absent."""
     if not path.exists():
         return None
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{str(path)!r} is not valid TOML: {e}") from e
+    data = load_toml(path, "TOML file")
     g = data.get("geometry")
     if g is None:
         return None
@@ -109,9 +104,15 @@ def load_decoder(spec: str | None, layout: Layout):
     if not re.fullmatch(r"[\w.]+:[\w.]+", spec):
         raise ValueError(f"--decoder must be 'analytic' or 'module:callable', got {spec!r}")
     mod, _, name = spec.partition(":")
-    obj = importlib.import_module(mod)
+    try:
+        obj = importlib.import_module(mod)
+    except ImportError as e:
+        raise ValueError(f"--decoder {spec!r}: cannot import module {mod!r} ({e})") from e
     for part in name.split("."):
-        obj = getattr(obj, part)
+        try:
+            obj = getattr(obj, part)
+        except AttributeError as e:
+            raise ValueError(f"--decoder {spec!r}: module {mod!r} has no {name!r}") from e
     if not callable(obj):
         raise ValueError(f"decoder {spec!r} is not callable")
     return obj, spec

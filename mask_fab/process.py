@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomllib
+
+from optics.io import load_toml
 
 PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
 METHODS = ("grey", "binary")
@@ -349,12 +350,7 @@ def load_process(name_or_path: str | Path) -> ProcessProfile:
                 f"unknown process {s!r}: shipped profiles are {shipped_processes()}, "
                 "or give the path of a profile TOML file"
             )
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise ProcessError(f"process profile not found: {str(path)!r}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ProcessError(f"{str(path)!r} is not valid TOML: {e}") from e
+    data = load_toml(path, "process profile", ProcessError)
     return profile_from_dict(data, source=str(path))
 
 

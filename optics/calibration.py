@@ -55,8 +55,6 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-import tomllib
-
 from .geometry import SensorGeometry
 from .simulator import Electronics, Illumination, OpticsSettings
 
@@ -388,13 +386,10 @@ class Calibration:
 
 def load_calibration(path: str | Path) -> Calibration:
     """Read and validate ``calibration.toml`` (errors name the file, table, key and value)."""
+    from .io import load_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise CalibrationError(f"calibration file not found: {str(path)!r}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise CalibrationError(f"{str(path)!r} is not valid TOML: {e}") from e
+    data = load_toml(path, "calibration file", CalibrationError)
     return Calibration.from_toml_dict(data, source=str(path))
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cliargs import finite_float, positive_float
 from .geometry import DETECTOR_NAMES, SensorGeometry
 from .io import save_npz_atomic
 from .masks import FIXED_GABOR, Mask, MaskParams
@@ -37,7 +38,7 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--texture-scale",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="M_PER_PX",
         help=f"physical pixel size of the texture (default {DEFAULT_PIXEL_SIZE_M})",
@@ -48,7 +49,7 @@ def register(sub) -> None:
         help="mask TOML ([mask] kind, xi0, sigma, "
         "alpha); default: the paper's Fixed Gabor (6, 1, 1)",
     )
-    p.add_argument("--h-nom", type=float, default=0.06, help="nominal height h_nom, m")
+    p.add_argument("--h-nom", type=positive_float, default=0.06, help="nominal height h_nom, m")
     p.add_argument(
         "--calibration",
         type=Path,
@@ -59,8 +60,8 @@ def register(sub) -> None:
         default="ambient",
         help="which calibrated light to use (ambient, led, daylight; with --calibration)",
     )
-    p.add_argument("--speed", type=float, default=0.2, help="straight-run speed, m/s")
-    p.add_argument("--duration", type=float, default=2.0, help="straight-run duration, s")
+    p.add_argument("--speed", type=finite_float, default=0.2, help="straight-run speed, m/s")
+    p.add_argument("--duration", type=positive_float, default=2.0, help="straight-run duration, s")
     p.add_argument("--path", choices=PATHS, default="fast")
     p.add_argument("--no-noise", action="store_true", help="switch off read/quantisation noise")
     p.add_argument("--seed", type=int, default=0, help="noise seed")

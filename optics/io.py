@@ -1,7 +1,8 @@
-"""Small I/O helpers shared by every package: atomic writes and TOML."""
+"""Small I/O helpers shared by every package: atomic writes, TOML, output-folder locks."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import tempfile
@@ -63,3 +64,112 @@ def save_npz_atomic(path: str | Path, **arrays) -> Path:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+class InputFileError(ValueError):
+    """An input file that cannot be read or parsed (the message names the file)."""
+
+
+def load_toml(path: str | Path, what: str = "TOML file", error: type[Exception] = InputFileError):
+    """The table of the TOML file ``path``, or ``error`` naming ``what``, the file and the line.
+
+    Missing files, folders, unreadable bytes (not UTF-8) and syntax errors all raise ``error``
+    (default :class:`InputFileError`; packages pass their own ``ValueError`` subclass).
+    """
+    import tomllib
+
+    path = Path(path)
+    name = str(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError as e:
+        raise error(f"{what} not found: {name!r}") from e
+    except IsADirectoryError as e:
+        raise error(f"{what} {name!r} is a folder, not a file") from e
+    except UnicodeDecodeError as e:
+        raise error(f"{what} {name!r} is not a text file (not UTF-8 at byte {e.start})") from e
+    except OSError as e:
+        raise error(f"cannot read {what} {name!r}: {e.strerror or e}") from e
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        # the message ends "(at line L, column C)"
+        raise error(f"{what} {name!r} is not valid TOML: {e}") from e
+
+
+class OutputInUseError(RuntimeError):
+    """The output folder is locked by another process (the message names it and the pid)."""
+
+
+LOCK_NAME = ".lock"
+_HELD: dict[str, list] = {}  # resolved folder -> [open lock file, depth] held by this process
+
+
+@contextlib.contextmanager
+def lock_output_dir(path: str | Path):
+    """Hold an exclusive, non-blocking ``flock`` on ``PATH/.lock`` while the block runs.
+
+    A second process (another ``mvio`` job writing the same folder) gets
+    :class:`OutputInUseError` at once instead of mixing its files with the first's. The lock
+    is re-entrant within one process (``demo`` locks its folder and calls ``train`` on
+    sub-folders, which lock their own), is released by the kernel when the process dies
+    (no stale locks after SIGKILL), and under ``torchrun`` only rank 0 takes it (every rank
+    writes the same run). The ``.lock`` file (holding the owner's pid) stays in the folder.
+    """
+    import fcntl
+
+    if os.environ.get("RANK", "0") != "0":
+        yield Path(path)
+        return
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    key = str(path.resolve())
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key][1] -= 1
+        return
+    fh = open(path / LOCK_NAME, "a+")  # noqa: SIM115 (held for the block's duration)
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        pid = fh.read().strip() or "unknown"
+        fh.close()
+        raise OutputInUseError(
+            f"{str(path)!r} is in use by another mvio process (pid {pid}); wait for it to "
+            "finish or choose another output folder"
+        ) from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    _HELD[key] = [fh, 1]
+    try:
+        yield path
+    finally:
+        _HELD[key][1] -= 1
+        if _HELD[key][1] == 0:
+            del _HELD[key]
+            fh.close()  # releases the flock
+
+
+def locks_output_dir(param: str = "out_dir"):
+    """Decorator: run the function under :func:`lock_output_dir` of its argument ``param``."""
+    import functools
+    import inspect
+
+    def deco(fn):
+        sig = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            out = sig.bind(*args, **kwargs).arguments[param]
+            with lock_output_dir(out):
+                return fn(*args, **kwargs)
+
+        return wrapper
+
+    return deco

@@ -30,7 +30,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import tomllib
 import torch
 from torch import nn
 
@@ -186,13 +185,10 @@ class MaskParams:
 
     @classmethod
     def load(cls, path: str | Path) -> MaskParams:
+        from .io import load_toml
+
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError as e:
-            raise MaskParamsError(f"mask parameter file not found: {str(path)!r}") from e
-        except tomllib.TOMLDecodeError as e:
-            raise MaskParamsError(f"{str(path)!r} is not valid TOML: {e}") from e
+        data = load_toml(path, "mask parameter file", MaskParamsError)
         return cls.from_toml_dict(data, source=str(path), base_dir=path.parent)
 
 

@@ -319,7 +319,12 @@ def read_image(path: str | Path) -> np.ndarray:
     try:
         arr = iio.imread(path)
     except Exception as e:  # imageio raises many types for bad files
-        raise TextureError(f"{str(path)!r}: not a readable image: {e}") from e
+        # imageio's message lists plugins to pip install: misleading for a damaged file
+        kind = path.suffix.lower().lstrip(".") or "image"
+        raise TextureError(
+            f"{str(path)!r}: not a readable {kind} image (damaged, or not an image; "
+            f"{type(e).__name__})"
+        ) from e
     if arr.ndim == 3 and arr.shape[0] < 5 and arr.shape[-1] > 5:  # multi-page TIFF
         arr = arr[0]
     return _to_grey(arr, str(path))

@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+from optics.cliargs import positive_float
+
 from .calibrate.pipeline import SCALES
 from .calibrate.renders import LIGHTS
 
@@ -35,7 +37,7 @@ def register(sub) -> None:
         "--lights", default=",".join(LIGHTS), help=f"comma-separated subset of {','.join(LIGHTS)}"
     )
     p.add_argument("--mask-params", type=Path, help="mask TOML; default: Fixed Gabor (6, 1, 1)")
-    p.add_argument("--h-nom", type=float, default=0.06, help="nominal height h_nom, m")
+    p.add_argument("--h-nom", type=positive_float, default=0.06, help="nominal height h_nom, m")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variant", default=None, help="Mitsuba variant (default: automatic)")
     p.add_argument(

@@ -10,6 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from optics.cliargs import (
+    finite_float,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 from optics.geometry import DETECTOR_NAMES, SensorGeometry
 from optics.io import atomic_write_text, dumps_toml
 from optics.masks import FIXED_GABOR, Mask, MaskParams
@@ -40,14 +47,14 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--texture-scale",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="M_PER_PX",
         help=f"physical pixel size of the texture (default {DEFAULT_PIXEL_SIZE_M})",
     )
     p.add_argument("--mask-params", type=Path, help="mask TOML; default: Fixed Gabor (6, 1, 1)")
-    p.add_argument("--h-nom", type=float, default=0.06, help="nominal height h_nom, m")
-    p.add_argument("--spp", type=int, default=16384, help="samples per detector and pose")
+    p.add_argument("--h-nom", type=positive_float, default=0.06, help="nominal height h_nom, m")
+    p.add_argument("--spp", type=positive_int, default=16384, help="samples per detector and pose")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--led", action=argparse.BooleanOptionalAction, default=False)
@@ -55,16 +62,24 @@ def register(sub) -> None:
     p.add_argument("--shield", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--baffles", action=argparse.BooleanOptionalAction, default=False)
     p.add_argument("--terrain", choices=TERRAINS, default="planar")
-    p.add_argument("--terrain-amplitude", type=float, default=2e-3, help="r.m.s. height, m")
-    p.add_argument("--terrain-wavelength", type=float, default=0.05, help="m")
-    p.add_argument("--pitch", type=float, default=0.0, help="chassis pitch, rad (nose down > 0)")
-    p.add_argument("--roll", type=float, default=0.0, help="chassis roll, rad")
-    p.add_argument("--angular-exponent", type=float, default=1.0, help="response cos^n, n")
-    p.add_argument("--mask-resolution", type=int, default=256, help="film pixels per side")
-    p.add_argument("--rate", type=float, default=1000.0, help="trajectory rate, Hz")
-    p.add_argument("--views", type=int, default=128, metavar="RES", help="0: no view images")
+    p.add_argument(
+        "--terrain-amplitude", type=nonnegative_float, default=2e-3, help="r.m.s. height, m"
+    )
+    p.add_argument("--terrain-wavelength", type=positive_float, default=0.05, help="m")
+    p.add_argument(
+        "--pitch", type=finite_float, default=0.0, help="chassis pitch, rad (nose down > 0)"
+    )
+    p.add_argument("--roll", type=finite_float, default=0.0, help="chassis roll, rad")
+    p.add_argument(
+        "--angular-exponent", type=nonnegative_float, default=1.0, help="response cos^n, n"
+    )
+    p.add_argument("--mask-resolution", type=positive_int, default=256, help="film pixels per side")
+    p.add_argument("--rate", type=positive_float, default=1000.0, help="trajectory rate, Hz")
+    p.add_argument(
+        "--views", type=nonnegative_int, default=128, metavar="RES", help="0: no view images"
+    )
     p.add_argument("--kernels", action="store_true", help="also write response kernels (EXR)")
-    p.add_argument("--volts-per-w-m2", type=float, default=DEFAULT_VOLTS_PER_W_M2)
+    p.add_argument("--volts-per-w-m2", type=positive_float, default=DEFAULT_VOLTS_PER_W_M2)
     p.add_argument("--variant", help="Mitsuba variant (default: $MVIO_MI_VARIANT, GPU, CPU)")
     p.set_defaults(func=run_render)
 
