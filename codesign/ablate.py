@@ -35,7 +35,7 @@ from pathlib import Path
 
 import torch
 
-from optics.io import atomic_write_text
+from optics.io import atomic_write_text, locks_output_dir
 from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
@@ -167,6 +167,7 @@ def _eval_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config)
     return error_stats(pred, windows.target.numpy())
 
 
+@locks_output_dir("out_dir")
 def ablate(
     cfg: Config,
     out_dir: str | Path,

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text
+from optics.io import LOCK_NAME, atomic_write_text, locks_output_dir
 
 from .report_html import markdown_to_html
 
@@ -398,6 +398,7 @@ def _training_curve(out: Path) -> None:
     atomic_write_bytes(out / "codesign" / "training_curve.png", buf.getvalue())
 
 
+@locks_output_dir("out_dir")
 def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSummary:
     """Run (or resume) the demo into ``out_dir`` and write its report."""
     if scale not in DEMO_SCALES:
@@ -446,4 +447,7 @@ def clean(out_dir: str | Path) -> None:
     """Remove a demo folder (used by ``mvio demo --fresh``)."""
     out = Path(out_dir)
     if (out / "steps").exists() or (out / "report.md").exists():
-        shutil.rmtree(out)
+        for p in out.iterdir():  # the lock file stays: the caller may hold it
+            if p.name == LOCK_NAME:
+                continue
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()

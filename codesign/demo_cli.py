@@ -28,8 +28,11 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.fresh:
-        clean(args.out)
-    s = run_demo(args.out, args.scale)
+    from optics.io import lock_output_dir
+
+    with lock_output_dir(args.out):  # --fresh deletes nothing under a running demo
+        if args.fresh:
+            clean(args.out)
+        s = run_demo(args.out, args.scale)
     print(f"report: {s.report_md} ({s.seconds:.0f} s; reused: {', '.join(s.reused) or 'none'})")
     return 0

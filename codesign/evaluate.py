@@ -33,7 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from optics.geometry import SensorGeometry
-from optics.io import atomic_write_text, save_npz_atomic
+from optics.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from optics.trajectory import Trajectory
 
 from . import baselines as bl
@@ -768,6 +768,7 @@ def _cache_key(cfg: EvalConfig, run: ResolvedRun, spec: TrajectorySpec) -> str:
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
+@locks_output_dir("out_dir")
 def run_evaluation(
     cfg: EvalConfig,
     run: ResolvedRun,

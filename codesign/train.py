@@ -41,7 +41,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from optics.io import atomic_write_bytes, atomic_write_text
+from optics.io import atomic_write_bytes, atomic_write_text, locks_output_dir
 from optics.masks import Mask
 from optics.simulator import PreparedViews, signals_from_prepared
 
@@ -383,6 +383,7 @@ def _lr_factor(step: int, total: int, final: float) -> float:
     return final + (1 - final) * 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
 
 
+@locks_output_dir("out_dir")
 def train(
     cfg: Config,
     out_dir: str | Path,
@@ -393,6 +394,7 @@ def train(
     stop_after_steps: int | None = None,
     progress: bool = True,
     evaluate_test: bool = True,
+    overwrite: bool = False,
 ) -> TrainResult:
     """Train one run into ``out_dir`` (see the module docstring for the folder layout).
 
@@ -402,22 +404,41 @@ def train(
         dataset, prepared: reuse windows / prepared views built elsewhere (the ablation
             shares one data set across variants); single-process only.
         stop_after_steps: stop (with a checkpoint) after this many steps in total, as an
-            interruption would; a later ``resume`` finishes the run.
+            interruption would; a later ``resume`` finishes the run. >= 1, and on resume
+            more than the checkpoint's step.
         evaluate_test: compute held-out errors at the end (metrics.json).
+        overwrite: replace the ``metrics.json`` of a folder that holds no checkpoint (else
+            refused: it would be lost).
+
+    ``out_dir`` is locked (:func:`optics.io.lock_output_dir`) while the run trains; the wall
+    time in ``metrics.json`` adds up every invocation of an interrupted run (the checkpoint
+    stores the time spent so far).
     """
     out = Path(out_dir)
     t_start = time.time()
     ckpt = None
+    if stop_after_steps is not None and stop_after_steps < 1:
+        raise TrainError(f"stop after {stop_after_steps} steps: must be >= 1")
     if resume:
+        if (out / "metrics.json").exists():
+            raise TrainError(f"{out} is a finished run (metrics.json): nothing to resume")
         ckpt = load_checkpoint(out / CHECKPOINT)
         stored = loads_config(ckpt["config"], f"{out / CHECKPOINT}:config")
         cfg = stored
+        t_start -= float(ckpt.get("wall_s", 0.0))  # wall time of the earlier invocations
     else:
         if (out / CHECKPOINT).exists():
             raise TrainError(
                 f"{out} already holds a run (checkpoint.pt); use --resume to continue it or "
                 "choose a new output folder"
             )
+        if (out / "metrics.json").exists():
+            if not overwrite:
+                raise TrainError(
+                    f"{out} holds a metrics.json (a finished result) but no checkpoint; "
+                    "choose a new output folder or pass --overwrite to replace it"
+                )
+            (out / "metrics.json").unlink()
         cfg = cfg.resolved()
     device = select_device(cfg)
     d = init_distributed(device)
@@ -495,6 +516,10 @@ def train(
             f"{out}: checkpoint was written by {ckpt.get('world_size')} process(es); resume "
             f"with the same number (got {d.world})"
         )
+    if stop_after_steps is not None and stop_after_steps <= step:
+        raise TrainError(
+            f"stop after {stop_after_steps} steps: the run in {out} is already at step {step}"
+        )
     if ckpt is not None and "rng" in ckpt:
         torch.set_rng_state(ckpt["rng"]["torch"])
     if d.main:
@@ -525,6 +550,7 @@ def train(
             "rng": _rng_state(device),
             "config": cfg.dumps(),
             "split": ds.split_json(),
+            "wall_s": time.time() - t_start,
         }
         save_checkpoint(out / CHECKPOINT, state)
         if tr.keep_checkpoints and not final:

@@ -30,11 +30,12 @@ def _load(args) -> object:
     return cfg
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, config_help: str = "") -> None:
     p.add_argument(
         "--config",
-        required=True,
-        help="experiment TOML (a path, or a shipped name: paper-sim, robot, quick, tiny)",
+        required=not config_help,
+        help="experiment TOML (a path, or a shipped name: paper-sim, robot, quick, tiny)"
+        + config_help,
     )
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--scale", type=positive_float, help="multiply the config's data scale")
@@ -56,20 +57,67 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _train(args) -> int:
-    from .train import train
+def _resume_conflicts(args, stored) -> list[str]:
+    """The flags of ``train --resume`` that would change the stored run (a resume continues
+    it exactly, so they are refused rather than ignored)."""
+    bad = []
+    if args.config is not None:
+        given = load_config(args.config)
+        if given.name != stored.name:
+            bad.append(f"--config {args.config} (the run was trained with {stored.name!r})")
+    if args.scale is not None:
+        bad.append(f"--scale {args.scale:g} (the run's data scale is fixed: {stored.scale:g})")
+    if args.seed is not None and args.seed != stored.seed:
+        bad.append(f"--seed {args.seed} (the run's seed is {stored.seed})")
+    if args.epochs is not None and args.epochs != stored.train.epochs:
+        bad.append(f"--epochs {args.epochs} (the run has {stored.train.epochs} epochs)")
+    if args.device is not None and args.device != stored.device:
+        bad.append(f"--device {args.device} (the run's device is {stored.device!r})")
+    if args.calibration is not None:
+        bad.append(f"--calibration {args.calibration} (the run's calibration is in its config)")
+    return bad
 
-    if args.resume:
+
+def _train(args) -> int:
+    from optics.io import lock_output_dir
+
+    from .train import CHECKPOINT, train
+
+    out = args.out
+    if not args.resume:
+        if args.config is None:
+            raise ValueError("--config is required (unless --resume)")
+        cfg = _load(args)  # validated before the folder is created
         res = train(
-            load_config(args.out / "config.toml"),
-            args.out,
-            resume=True,
+            cfg,
+            out,
             progress=not args.no_progress,
+            stop_after_steps=args.stop_after,
+            overwrite=args.overwrite,
         )
     else:
-        res = train(
-            _load(args), args.out, progress=not args.no_progress, stop_after_steps=args.stop_after
-        )
+        with lock_output_dir(out):
+            if (out / "metrics.json").exists():
+                print(f"{out} is a finished run (metrics.json): nothing to resume")
+                return 0
+            if not (out / CHECKPOINT).is_file():
+                raise ValueError(f"nothing to resume in {str(out)!r}: no {CHECKPOINT}")
+            if args.overwrite:
+                raise ValueError("--overwrite starts a new run: it cannot go with --resume")
+            stored = load_config(out / "config.toml")
+            bad = _resume_conflicts(args, stored)
+            if bad:
+                raise ValueError(
+                    "train --resume continues the stored run exactly; these flags would change "
+                    "it: " + "; ".join(bad) + " (start a new run in another folder instead)"
+                )
+            res = train(
+                stored,
+                out,
+                resume=True,
+                progress=not args.no_progress,
+                stop_after_steps=args.stop_after,
+            )
     if res.metrics.get("test"):
         print(f"run folder: {res.out_dir}")
     return 0
@@ -105,14 +153,25 @@ def register(sub) -> None:
         "simulator. Writes config.toml, split.json, mask_params.toml, checkpoint.pt, log.csv, "
         "tb/ and metrics.json under --out. Runs under torchrun for DistributedDataParallel.",
     )
-    _common(p)
-    p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    _common(p, " (not needed with --resume)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out exactly (its stored config; --config, --scale, "
+        "--seed, --epochs, --device, --calibration are refused if they would change it)",
+    )
     p.add_argument(
         "--stop-after",
         type=positive_int,
         default=None,
         metavar="STEPS",
-        help="stop with a checkpoint after this many steps (resume later)",
+        help="stop with a checkpoint once the run has made this many steps in total "
+        "(resume later; also with --resume)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the metrics.json of a folder that holds no checkpoint",
     )
     p.set_defaults(func=_train)
 

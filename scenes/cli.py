@@ -119,6 +119,14 @@ def _ground_texture(tex, extent):
 
 
 def run_render(args: argparse.Namespace) -> int:
+    """``mvio render`` with ``--out`` locked against a second process."""
+    from optics.io import lock_output_dir
+
+    with lock_output_dir(args.out):
+        return _render(args)
+
+
+def _render(args: argparse.Namespace) -> int:
     from .render import measure, render_trajectory, render_views, response_kernel
     from .scene import SensorScene
 

@@ -148,6 +148,7 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
     assert all(np.isfinite(v["ate_aligned_m"]) for v in m.values())
     # everything under --out
     assert {p.name for p in out.iterdir()} == {
+        ".lock",  # the output-folder lock (optics.io.lock_output_dir)
         "cache",
         "plots",
         "tum",

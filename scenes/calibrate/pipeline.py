@@ -12,6 +12,7 @@ import torch
 
 from optics.calibration import ILLUMINATION_KEYS, Calibration, LightCalibration
 from optics.geometry import SensorGeometry
+from optics.io import locks_output_dir
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings, simulate
 from optics.textures import builtin_texture
@@ -694,6 +695,7 @@ class _Run:
         self.terrain_base = base
 
 
+@locks_output_dir("out_dir")
 def run_calibration(
     out_dir,
     scale: str = "small",
