@@ -74,6 +74,52 @@ def _check(cls_name: str, name: str, value, lo=None, hi=None, *, lo_open=False, 
         raise SettingsError(f"{cls_name}.{name} must be in {rng}, got {value!r}")
 
 
+class SamplingWarning(UserWarning):
+    """The fast path's grid is coarse for the mask's frequency (the message gives the bound)."""
+
+
+# Fast-path grid samples per cycle of xi0 across the mask width (fast_resolution / xi0), from
+# benchmarks/fast_resolution.py (rel. RMS of zero-mean s_cos, s_sin vs the 128-px grid, 3
+# textures): >= 4 stays within 9 % on grids of >= 24 px (16 px: 28 % even at xi0 3, the
+# envelope and blur are under-resolved), [3, 4) reaches 57 %, [2, 3) 100 %, < 2 (below
+# Nyquist) 90 % to 30000 %: refused. (configs/tiny.toml's 16 px at xi0 6, 2.7, is warned.)
+MIN_SAMPLES_PER_CYCLE = 4.0
+REFUSED_SAMPLES_PER_CYCLE = 2.0
+MIN_FAST_RESOLUTION = 24
+
+
+def check_fast_sampling(xi0: float, opt: OpticsSettings) -> float:
+    """Samples per cycle ``opt.fast_resolution / xi0``: refused below 2, warned below 4 (and
+    on grids under ``MIN_FAST_RESOLUTION``); see docs/optics.md."""
+    import warnings
+
+    spc = opt.fast_resolution / xi0
+    what = f"OpticsSettings.fast_resolution {opt.fast_resolution} for xi0 {xi0:.4g}"
+    need = math.ceil(MIN_SAMPLES_PER_CYCLE * xi0)
+    if spc < REFUSED_SAMPLES_PER_CYCLE:
+        raise SettingsError(
+            f"{what} is {spc:.2f} samples per cycle (< {REFUSED_SAMPLES_PER_CYCLE:g}): the "
+            f"fast path's signals would be off by 90 % or more (aliased); use "
+            f"fast_resolution >= {max(need, MIN_FAST_RESOLUTION)}"
+        )
+    if opt.fast_resolution < MIN_FAST_RESOLUTION and spc >= MIN_SAMPLES_PER_CYCLE:
+        warnings.warn(
+            f"{what}: a grid under {MIN_FAST_RESOLUTION} px is off by up to ~30 % whatever "
+            f"xi0; use fast_resolution >= {max(need, MIN_FAST_RESOLUTION)}",
+            SamplingWarning,
+            stacklevel=3,
+        )
+    elif spc < MIN_SAMPLES_PER_CYCLE:
+        warnings.warn(
+            f"{what} is {spc:.2f} samples per cycle (< {MIN_SAMPLES_PER_CYCLE:g}): signals up "
+            f"to {57 if spc >= 3 else 100} % off the converged result; use fast_resolution >= "
+            f"{max(need, MIN_FAST_RESOLUTION)}",
+            SamplingWarning,
+            stacklevel=3,
+        )
+    return spc
+
+
 @dataclass(frozen=True)
 class OpticsSettings:
     """Detector model and numerical resolution.
@@ -986,6 +1032,8 @@ def prepare(
     """
     poses = _as_poses(poses, mask.device)
     geometry.check_height(poses[..., 4].cpu().numpy())
+    if mask.kind != "freeform":
+        check_fast_sampling(float(mask.xi0), optics)
     bsz, t_len, _ = poses.shape
     grounds = _grounds(ground, bsz)
     f = geometry.mask_distance_m

@@ -1,0 +1,66 @@
+"""Accuracy of the fast path against its own grid resolution: the samples-per-cycle criterion.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/fast_resolution.py
+
+For Gabor masks of several xi0 (cycles per mask width) and ``OpticsSettings.fast_resolution``
+N (ground-grid samples per mask width), prints the relative RMS difference of the zero-mean
+differential signals (s_cos, s_sin) from the N = 128 result, against the samples per cycle
+N / xi0, averaged over built-in textures on a turning run (the accuracy benchmark's run).
+The table backs ``optics.simulator.MIN_SAMPLES_PER_CYCLE`` (docs/optics.md).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from test_simulator_paths import NO_EL, curvy_run  # noqa: E402
+
+import optics.simulator  # noqa: E402
+from optics import Mask, SensorGeometry  # noqa: E402
+from optics.masks import MaskParams  # noqa: E402
+from optics.simulator import OpticsSettings, simulate  # noqa: E402
+from optics.textures import builtin_texture  # noqa: E402
+
+XI0 = (3.0, 6.0, 9.0, 12.0, 15.9)
+RES = (16, 24, 32, 48, 64, 96)
+TEXTURES = ("gravel", "brick", "grass")
+
+
+def diff(mask, tex, geo, poses, n):
+    with torch.no_grad():
+        r = simulate(
+            poses, tex, mask, geo, optics=OpticsSettings(fast_resolution=n), electronics=NO_EL
+        )
+    return torch.cat([r.s_cos - r.s_cos.mean(), r.s_sin - r.s_sin.mean()], -1)
+
+
+def main() -> None:
+    # measure the grids the simulator refuses / warns about too
+    optics.simulator.check_fast_sampling = lambda xi0, opt: opt.fast_resolution / xi0
+    geo = SensorGeometry()
+    poses = curvy_run(200)
+    rows = []
+    for xi0 in XI0:
+        mask = Mask(MaskParams(xi0=xi0), learnable=False)
+        errs = {n: [] for n in RES}
+        for name in TEXTURES:
+            tex = builtin_texture(name)
+            ref = diff(mask, tex, geo, poses, 128)
+            for n in RES:
+                a = diff(mask, tex, geo, poses, n)
+                errs[n].append(float((a - ref).norm() / ref.norm()))
+        for n in RES:
+            e = errs[n]
+            rows.append((n / xi0, xi0, n, sum(e) / len(e), max(e)))
+    print(f"{'samples/cycle':>13s} {'xi0':>5s} {'N':>4s} {'mean rRMS':>10s} {'max rRMS':>9s}")
+    for spc, xi0, n, m, mx in sorted(rows):
+        print(f"{spc:13.2f} {xi0:5.1f} {n:4d} {100 * m:9.1f}% {100 * mx:8.1f}%")
+
+
+if __name__ == "__main__":
+    main()
