@@ -15,6 +15,7 @@ squared).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -286,6 +287,12 @@ class GateSettings:
             raise SignalError(
                 f"min_keep_fraction must be in [0, 1], got {self.min_keep_fraction!r}"
             )
+        k = self.median_kernel
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or k < 1 or k % 2 == 0:
+            raise SignalError(f"median kernel must be a positive odd integer, got {k!r}")
+        m = self.max_sigma_m_s
+        if m is not None and not (isinstance(m, numbers.Real) and 0 < m < float("inf")):
+            raise SignalError(f"max_sigma_m_s must be a positive number or None, got {m!r}")
 
 
 def gate_and_median(t_s, speed, logvar, settings: GateSettings | None = None):

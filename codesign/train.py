@@ -426,6 +426,11 @@ def train(
         stored = loads_config(ckpt["config"], f"{out / CHECKPOINT}:config")
         cfg = stored
         t_start -= float(ckpt.get("wall_s", 0.0))  # wall time of the earlier invocations
+        if stop_after_steps is not None and stop_after_steps <= int(ckpt["step"]):
+            raise TrainError(
+                f"stop after {stop_after_steps} steps: the run in {out} is already at step "
+                f"{int(ckpt['step'])}"
+            )
     else:
         if (out / CHECKPOINT).exists():
             raise TrainError(
@@ -515,10 +520,6 @@ def train(
         raise TrainError(
             f"{out}: checkpoint was written by {ckpt.get('world_size')} process(es); resume "
             f"with the same number (got {d.world})"
-        )
-    if stop_after_steps is not None and stop_after_steps <= step:
-        raise TrainError(
-            f"stop after {stop_after_steps} steps: the run in {out} is already at step {step}"
         )
     if ckpt is not None and "rng" in ckpt:
         torch.set_rng_state(ckpt["rng"]["torch"])

@@ -1033,7 +1033,7 @@ def prepare(
     poses = _as_poses(poses, mask.device)
     geometry.check_height(poses[..., 4].cpu().numpy())
     if mask.kind != "freeform":
-        check_fast_sampling(float(mask.xi0), optics)
+        check_fast_sampling(float(mask.xi0.detach()), optics)
     bsz, t_len, _ = poses.shape
     grounds = _grounds(ground, bsz)
     f = geometry.mask_distance_m
