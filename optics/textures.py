@@ -320,9 +320,9 @@ def read_image(path: str | Path) -> np.ndarray:
         arr = iio.imread(path)
     except Exception as e:  # imageio raises many types for bad files
         # imageio's message lists plugins to pip install: misleading for a damaged file
-        kind = path.suffix.lower().lstrip(".") or "image"
+        kind = path.suffix.lower().lstrip(".").upper() or "image"
         raise TextureError(
-            f"{str(path)!r}: not a readable {kind} image (damaged, or not an image; "
+            f"{str(path)!r}: not a readable image (damaged, or not a {kind} file; "
             f"{type(e).__name__})"
         ) from e
     if arr.ndim == 3 and arr.shape[0] < 5 and arr.shape[-1] > 5:  # multi-page TIFF
