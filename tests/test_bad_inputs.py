@@ -348,6 +348,11 @@ def test_train_refuses_to_overwrite_a_result_without_a_checkpoint(tmp_path):
     assert rc == 2 and "--overwrite" in err and "metrics.json" in err and "Traceback" not in err
     assert (o / "metrics.json").read_text() == '{"test": {"rmse_m_s": 0.01}}\n'
     assert not (o / "config.toml").exists()
+    # asked for: the old result goes at once, never left beside a new, unfinished run
+    argv = ["train", "--config", "tiny", "--out", o, "--no-progress", "--epochs", "1"]
+    rc, _, err = run_cli([*argv, "--stop-after", "1", "--overwrite"])
+    assert rc == 0, err
+    assert not (o / "metrics.json").exists() and (o / "checkpoint.pt").is_file()
 
 
 @pytest.fixture(scope="module")
