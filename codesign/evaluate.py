@@ -46,7 +46,7 @@ from odometry.signal_proc import (
     estimate_times,
 )
 from optics.geometry import SensorGeometry
-from optics.io import atomic_write_text, save_npz_atomic
+from optics.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from optics.trajectory import Trajectory
 
 from .analytic import AnalyticalDecoder
@@ -738,6 +738,7 @@ def _cache_key(cfg: EvalConfig, run: ResolvedRun, spec: TrajectorySpec) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+@locks_output_dir("out_dir")
 def run_evaluation(
     cfg: EvalConfig,
     run: ResolvedRun,
