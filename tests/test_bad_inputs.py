@@ -422,10 +422,9 @@ def test_resume_keeps_total_wall_time_and_leaves_a_finished_run_alone(part_run, 
     assert isinstance(ck["wall_s"], float) and isinstance(ck["rng"]["torch"], torch.Tensor)
 
 
-# ------------------------------------------------- other engineers' loader branch (to complete)
+# ------------------------------------------------------------- damaged run folders
 
 
-@pytest.mark.xfail(strict=False, reason="loader branch")
 @pytest.mark.parametrize(
     "content", [b"", b"\x00" * 100, b"PK\x03\x04truncated"], ids=["empty", "zeros", "truncated"]
 )
@@ -437,9 +436,12 @@ def test_damaged_checkpoint_is_named(part_run, tmp_path, content):
     (o / "checkpoint.pt").write_bytes(content)
     rc, _, err = run_cli(["evaluate", "--run", o, "--out", tmp_path / "ev", "--no-progress"])
     assert rc == 2 and "checkpoint.pt" in err and "Traceback" not in err
+    assert not (tmp_path / "ev" / "summary.json").exists()
+    rc, _, err = run_cli(["train", "--out", o, "--resume", "--no-progress"])
+    assert rc == 2 and "checkpoint.pt" in err and "Traceback" not in err
+    assert (o / "checkpoint.pt").read_bytes() == content  # nothing overwritten
 
 
-@pytest.mark.xfail(strict=False, reason="loader branch")
 def test_evaluate_on_a_folder_that_is_not_a_run(files, tmp_path):
     rc, _, err = run_cli(["evaluate", "--run", files / "a_folder", "--out", tmp_path / "ev"])
     assert rc == 2 and "a_folder" in err and "Traceback" not in err
