@@ -101,6 +101,9 @@ class DataSection:
     """Where windows come from and how they are split.
 
     Attributes:
+        seed: seed of the data pipeline (synthetic trajectories, texture and trajectory
+            split, window positions, mosaics); -1: the config's ``seed``. The ablation fixes
+            it so that its seeds change only initialisation, batching and noise.
         source: ``synth`` (seeded differential-drive generator) or ``tartanground``.
         tartanground_root: folder searched for ``imu/pos_global.txt`` (source tartanground).
         textures: ``builtin`` (scikit-image photos + procedural families) or a texture
@@ -121,6 +124,7 @@ class DataSection:
         train_noise_fresh: draw new electronics noise for every training step (else once).
     """
 
+    seed: int = -1
     source: str = "synth"
     tartanground_root: str = ""
     textures: str = "builtin"
@@ -140,6 +144,10 @@ class DataSection:
     train_noise_fresh: bool = True
 
     def __post_init__(self) -> None:
+        if self.seed < -1:
+            raise ConfigError(
+                f"[data] seed must be >= 0 (or -1: the config's seed), got {self.seed}"
+            )
         if self.source not in ("synth", "tartanground"):
             raise ConfigError(
                 f"[data] source must be 'synth' or 'tartanground', got {self.source!r}"
@@ -294,6 +302,11 @@ class Config:
             n_test_windows=sc(d.n_test_windows, 4),
         )
         return dataclasses.replace(self, data=data, scale=1.0)
+
+    @property
+    def data_seed(self) -> int:
+        """The seed of the data pipeline: ``[data] seed``, or the config's seed if it is -1."""
+        return self.seed if self.data.seed == -1 else self.data.seed
 
     def synth_settings(self) -> SynthSettings:
         return dataclasses.replace(self.synth, h_nom_m=self.geometry.h_nom_m)

@@ -1,6 +1,6 @@
 """Training data: trajectories, textures, 1 s windows, splits, cached simulation, augmentation.
 
-The pipeline (all seeded by the config's ``seed``):
+The pipeline (all seeded by the config's data seed, ``Config.data_seed``):
 
 1. **Trajectories**: synthetic differential-drive runs (:mod:`codesign.synth`) or
    TartanGround folders (:mod:`codesign.tartanground`), at 1 kHz, each with its true forward
@@ -77,8 +77,8 @@ def load_trajectories(cfg: Config) -> tuple[list[Trajectory], list[str]]:
     """The config's trajectories at 1 kHz and a name for each (recorded in the split)."""
     d = cfg.data
     if d.source == "synth":
-        trajs = synth_set(cfg.synth_settings(), d.n_trajectories, seed=cfg.seed)
-        names = [f"synth-{cfg.seed}-{i}" for i in range(len(trajs))]
+        trajs = synth_set(cfg.synth_settings(), d.n_trajectories, seed=cfg.data_seed)
+        names = [f"synth-{cfg.data_seed}-{i}" for i in range(len(trajs))]
     else:
         paths = find_sequences(d.tartanground_root)
         trajs = [load_tartanground(p, cfg.tartanground_settings()) for p in paths]
@@ -237,8 +237,8 @@ def build_dataset(
     d = cfg.data
     trajs_, names = trajs if trajs is not None else load_trajectories(cfg)
     textures = textures if textures is not None else load_textures(cfg)
-    tsplit = split_textures(textures, d.split, seed=cfg.seed)
-    tidx = split_indices(len(trajs_), d.split, cfg.seed)
+    tsplit = split_textures(textures, d.split, seed=cfg.data_seed)
+    tidx = split_indices(len(trajs_), d.split, cfg.data_seed)
     hr = d.height_range_frac if height_range is None else height_range
     thr = d.test_height_range_frac if test_height_range is None else test_height_range
     counts = {"train": d.n_train_windows, "val": d.n_val_windows, "test": d.n_test_windows}
@@ -254,10 +254,10 @@ def build_dataset(
             span=span,
             height_range=thr if s == "test" else hr,
             tile_m=d.tile_m,
-            seed=_seed_of(cfg.seed, s, "windows"),
+            seed=_seed_of(cfg.data_seed, s, "windows"),
         )
     record = {
-        "seed": cfg.seed,
+        "seed": cfg.data_seed,
         "textures": tsplit.names(),
         "trajectories": {s: [names[i] for i in tidx[s]] for s in SPLITS},
         "height_range_frac": {"train": hr, "val": hr, "test": thr},

@@ -143,7 +143,7 @@ def _run_test_textures(run_dir: Path) -> tuple | None:
     from .data import load_textures
 
     cfg = load_config(cfg_file).resolved()
-    return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.seed).test)
+    return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.data_seed).test)
 
 
 # ----------------------------------------------------------------------------- scenarios

@@ -1,0 +1,106 @@
+import math
+import statistics
+
+import numpy as np
+import pytest
+from scipy.stats import t as student_t
+
+from codesign.stats import (
+    mean_std,
+    paired_bootstrap_rmse_ci,
+    paired_delta_rmse_ci,
+    paired_t_ci,
+    rmse_difference,
+)
+
+
+def test_mean_std_is_the_sample_std_and_a_single_value_has_none():
+    v = [0.061, 0.072, 0.058]
+    ms = mean_std(v)
+    assert ms.mean == pytest.approx(statistics.mean(v)) and ms.n == 3
+    assert ms.std == pytest.approx(statistics.stdev(v))  # ddof 1
+    one = mean_std([0.07])
+    assert one.mean == 0.07 and math.isnan(one.std) and one.format() == "0.0700"
+    assert mean_std([1.0, 3.0]).format(1) == "2.0 ± 1.4"
+    with pytest.raises(ValueError, match="non-finite"):
+        mean_std([1.0, float("nan")])
+
+
+def test_paired_t_interval_matches_the_closed_form():
+    a = np.array([0.070, 0.059, 0.066])
+    b = np.array([0.084, 0.080, 0.079])
+    ci = paired_t_ci(a, b)
+    d = a - b
+    # t_{2, 0.975} = 4.3027 (textbook table) and scipy agree
+    assert student_t.ppf(0.975, 2) == pytest.approx(4.302652729911275)
+    half = 4.302652729911275 * np.std(d, ddof=1) / math.sqrt(3)
+    assert ci.estimate == pytest.approx(d.mean())
+    assert (ci.lo, ci.hi) == pytest.approx((d.mean() - half, d.mean() + half))
+    assert ci.n == 3 and "2 dof" in ci.method
+    assert ci.significant == (ci.hi < 0 or ci.lo > 0)
+    # a 90 % interval is narrower by the ratio of the t quantiles
+    ci90 = paired_t_ci(a, b, level=0.90)
+    ratio = (ci90.hi - ci90.lo) / (ci.hi - ci.lo)
+    assert ratio == pytest.approx(student_t.ppf(0.95, 2) / student_t.ppf(0.975, 2))
+
+
+def test_paired_t_interval_has_zero_width_for_a_constant_difference():
+    ci = paired_t_ci([0.3, 0.5, 0.9], [0.2, 0.4, 0.8])
+    assert ci.lo == pytest.approx(0.1) and ci.hi == pytest.approx(0.1) and ci.significant
+    with pytest.raises(ValueError, match="at least 2"):
+        paired_t_ci([0.1], [0.2])
+    with pytest.raises(ValueError, match="equal lengths"):
+        paired_t_ci([0.1, 0.2], [0.2])
+
+
+def test_bootstrap_of_identical_errors_is_exactly_zero_and_not_significant():
+    e = np.random.default_rng(1).normal(0, 0.05, (2, 50))
+    ci = paired_bootstrap_rmse_ci(e, e.copy(), n_boot=200)
+    assert (ci.estimate, ci.lo, ci.hi) == (0.0, 0.0, 0.0) and not ci.significant
+
+
+def test_bootstrap_estimate_is_the_mean_over_seeds_of_rmse_differences():
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(0, 0.05, (3, 40)), rng.normal(0, 0.08, (3, 40))
+    want = np.mean([np.sqrt(np.mean(a[s] ** 2)) - np.sqrt(np.mean(b[s] ** 2)) for s in range(3)])
+    assert rmse_difference(a, b) == pytest.approx(want)
+    assert paired_bootstrap_rmse_ci(a, b, n_boot=200).estimate == pytest.approx(want)
+    # a fixed resampling seed makes the interval reproducible
+    assert paired_bootstrap_rmse_ci(a, b, seed=5) == paired_bootstrap_rmse_ci(a, b, seed=5)
+
+
+def _pair(rng, n, sa, sb, rho):
+    z1, z2 = rng.standard_normal((2, n))
+    return sa * z1, sb * (rho * z1 + math.sqrt(1 - rho**2) * z2)
+
+
+def test_bootstrap_covers_the_true_rmse_difference_at_about_the_nominal_rate():
+    """Errors N(0, sa^2), N(0, sb^2), correlated: the population RMSE difference is sa - sb."""
+    rng = np.random.default_rng(12345)
+    sa, sb, n, reps = 0.06, 0.07, 120, 300
+    hits = 0
+    for r in range(reps):
+        a, b = _pair(rng, n, sa, sb, 0.6)
+        ci = paired_bootstrap_rmse_ci(a, b, n_boot=400, seed=r)
+        hits += ci.lo <= sa - sb <= ci.hi
+    # 300 replications: the coverage estimate has sd ~ 0.013 around 0.95
+    assert 0.90 <= hits / reps <= 0.99
+
+
+def test_bootstrap_agrees_with_the_delta_method_for_many_windows():
+    rng = np.random.default_rng(7)
+    a, b = _pair(rng, 3000, 0.05, 0.06, 0.5)
+    boot = paired_bootstrap_rmse_ci(a, b, n_boot=2000)
+    delta = paired_delta_rmse_ci(a, b)
+    assert boot.estimate == delta.estimate
+    assert (boot.hi - boot.lo) == pytest.approx(delta.hi - delta.lo, rel=0.1)
+    assert boot.lo == pytest.approx(delta.lo, abs=0.1 * (delta.hi - delta.lo))
+
+
+def test_bad_inputs_name_the_problem():
+    with pytest.raises(ValueError, match="equal shapes"):
+        paired_bootstrap_rmse_ci(np.zeros(5), np.zeros(6))
+    with pytest.raises(ValueError, match="level"):
+        paired_bootstrap_rmse_ci(np.ones(5), np.ones(5), level=1.5)
+    with pytest.raises(ValueError, match="n_boot"):
+        paired_bootstrap_rmse_ci(np.ones(5), np.ones(5), n_boot=10)
