@@ -80,12 +80,21 @@ def _ablate(args) -> int:
         tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
     )
     variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
+    seeds = None
+    if args.seeds:
+        try:
+            seeds = tuple(int(v) for v in args.seeds.split(",") if v.strip())
+        except ValueError:
+            raise ValueError(
+                f"--seeds must be comma-separated integers, got {args.seeds!r}"
+            ) from None
     res = ablate(
         _load(args),
         args.out,
         tables=tables,
         variants=variants,
         height_ranges=HEIGHT_RANGES,
+        seeds=seeds,
         progress=not args.no_progress,
     )
     if res.get("ablation"):
@@ -127,5 +136,12 @@ def register(sub) -> None:
         "--variants",
         help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
         "no_envelope,analytic",
+    )
+    a.add_argument(
+        "--seeds",
+        help="comma-separated training seeds, e.g. 0,1,2 (default: the config's seed); every "
+        "seed trains on the same data (the data seed is the config's seed or [data] seed). "
+        "Re-running the same command reuses finished (variant, seed) cells and resumes a "
+        "partly trained one",
     )
     a.set_defaults(func=_ablate)

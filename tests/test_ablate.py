@@ -1,85 +1,179 @@
 import json
+import shutil
 
+import numpy as np
 import pytest
 
-from codesign.ablate import VARIANTS, ablate
+from codesign.ablate import (
+    VARIANTS,
+    AblationError,
+    ablate,
+    ablation_markdown,
+    ablation_run,
+    cell_dir,
+    cell_hash,
+    seeded_config,
+)
 from codesign.config import load_config
+from codesign.stats import mean_std, paired_bootstrap_rmse_ci, paired_t_ci
+from codesign.train import train
 from optics.masks import MaskParams
+
+SEEDS = (0, 1)
+
+
+def _cfg():
+    return load_config("tiny").with_section("train", epochs=1)
 
 
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("ablate")
-    cfg = load_config("tiny").with_section("train", epochs=1)
-    res = ablate(cfg, out, height_ranges=(0.0, 0.5), progress=False)
+    res = ablate(_cfg(), out, height_ranges=(0.0, 0.5), seeds=SEEDS, progress=False)
     return out, res
 
 
-def test_ablation_table_has_every_variant_in_the_papers_layout(result):
+def test_ablation_table_shows_mean_and_std_over_seeds(result):
     out, res = result
     md = (out / "ablation.md").read_text()
-    for key, v in VARIANTS.items():
-        assert v["label"] in md
-        t = res["ablation"][key]["test"]
-        assert t["rmse_m_s"] > 0 and t["mae_m_s"] > 0 and t["mae_m_s"] <= t["rmse_m_s"] + 1e-12
-        assert t["n"] == 4
     assert "| Configuration | RMSE (m/s) | MAE (m/s) |" in md
-    assert "Config `tiny`" in md and "scale 1" in md and "CPU cores" in md
-    js = json.loads((out / "results.json").read_text())
-    assert js["config"] == "tiny" and set(js["ablation"]) == set(VARIANTS)
+    assert (
+        "Config `tiny`" in md and "scale 1" in md and "CPU cores" in md and "2 seeds (0, 1)" in md
+    )
+    for key, v in VARIANTS.items():
+        per_seed = res["ablation"][key]["seeds"]
+        assert set(per_seed) == {"0", "1"}
+        for c in per_seed.values():
+            t = c["test"]
+            assert t["n"] == 4 and 0 < t["mae_m_s"] <= t["rmse_m_s"] + 1e-12
+            # the stored per-window errors are the cell's test errors
+            e = np.array(c["test_err_m_s"])
+            assert t["rmse_m_s"] == pytest.approx(np.sqrt(np.mean(e**2)))
+        ms = mean_std([c["test"]["rmse_m_s"] for c in per_seed.values()])
+        row = next(line for line in md.splitlines() if line.startswith(f"| {v['label']} |"))
+        assert f"{ms.mean:.4f} ± {ms.std:.4f}" in row
 
 
-def test_variants_share_one_data_set_and_fixed_masks_stay_fixed(result):
-    out, _ = result
+def test_every_seed_trains_on_the_same_data_and_the_seed_changes_the_model(result):
+    out, res = result
     split = json.loads((out / "split.json").read_text())
     for key in ("learned_gabor", "fixed_gabor", "no_sine", "no_envelope", "freeform"):
-        assert json.loads((out / key / "split.json").read_text()) == split
-    fixed = MaskParams.load(out / "fixed_gabor" / "mask_params.toml")
+        for c in res["ablation"][key]["seeds"].values():
+            assert json.loads((out / c["run"] / "split.json").read_text()) == split
+    lg = res["ablation"]["learned_gabor"]["seeds"]
+    assert lg["0"]["test_err_m_s"] != lg["1"]["test_err_m_s"]
+    fixed = MaskParams.load(
+        out / res["ablation"]["fixed_gabor"]["seeds"]["1"]["run"] / "mask_params.toml"
+    )
     assert (fixed.xi0, fixed.sigma, fixed.alpha) == pytest.approx((6.0, 1.0, 1.0))
-    assert MaskParams.load(out / "no_sine" / "mask_params.toml").kind == "gabor_single_pair"
-    assert MaskParams.load(out / "freeform" / "mask_params.toml").kind == "freeform"
+    ff = res["ablation"]["freeform"]["seeds"]["0"]["run"]
+    assert MaskParams.load(out / ff / "mask_params.toml").kind == "freeform"
 
 
-def test_height_table_rows_by_columns(result):
+def test_cell_errors_reproduce_the_trainings_own_test_evaluation(result):
+    out, res = result
+    for key in ("learned_gabor", "fixed_gabor"):
+        for c in res["ablation"][key]["seeds"].values():
+            m = json.loads((out / c["run"] / "metrics.json").read_text())
+            assert c["test"]["rmse_m_s"] == pytest.approx(m["test"]["rmse_m_s"], rel=1e-6)
+
+
+def test_paired_intervals_are_computed_from_the_stored_values(result):
+    out, res = result
+    comp = {(c["a"], c["b"]): c for c in res["comparisons"]}
+    c = comp[("learned_gabor", "fixed_gabor")]
+    a, b = res["ablation"]["learned_gabor"]["seeds"], res["ablation"]["fixed_gabor"]["seeds"]
+    t = paired_t_ci([a[s]["test"]["rmse_m_s"] for s in a], [b[s]["test"]["rmse_m_s"] for s in a])
+    assert c["seeds_ci"]["lo"] == pytest.approx(t.lo) and c["seeds_ci"]["hi"] == pytest.approx(t.hi)
+    w = paired_bootstrap_rmse_ci(
+        [a[s]["test_err_m_s"] for s in a], [b[s]["test_err_m_s"] for s in a], n_boot=4000
+    )
+    assert c["windows_ci"]["lo"] == pytest.approx(w.lo) and c["windows_ci"]["hi"] == pytest.approx(
+        w.hi
+    )
+    assert ("fixed_gabor", "analytic") in comp
+    md = (out / "ablation.md").read_text()
+    assert "95 % CI over seeds" in md and "paired bootstrap" in md and "n − 1 degrees" in md
+    # the report is rebuilt from results.json alone
+    assert ablation_markdown(json.loads((out / "results.json").read_text())) == md
+
+
+def test_height_table_rows_by_columns_and_the_base_row_is_table_one_run(result):
     out, res = result
     md = (out / "height.md").read_text()
-    assert "Train height range" in md
-    assert "$h_{nom}$" in md and "$h_{nom} \\pm 50\\%$" in md
+    assert "Train height range" in md and "$h_{nom} \\pm 50\\%$" in md
     rows = res["height"]["rows"]
     assert set(rows) == {"0", "0.5"}
     for r in rows.values():
-        assert set(r["test"]) == {"0", "0.5"}
-    # the h_nom row reuses the Learned Gabor run of the ablation
-    assert rows["0"]["run"] == "learned_gabor"
-    assert (out / "height_50" / "metrics.json").exists()
+        assert set(r["rmse_m_s"]) == {"0", "0.5"} and set(r["seeds"]) == {"0", "1"}
+        assert r["rmse_m_s"]["0.5"]["n"] == 2
+    for s in ("0", "1"):
+        assert rows["0"]["seeds"][s]["run"] == res["ablation"]["learned_gabor"]["seeds"][s]["run"]
+        assert rows["0.5"]["seeds"][s]["run"] != rows["0"]["seeds"][s]["run"]
 
 
-def test_rerun_reuses_finished_variants(result):
+def test_rerun_reuses_finished_cells(result):
     out, res = result
-    cfg = load_config("tiny").with_section("train", epochs=1)
-    again = ablate(cfg, out, tables=("ablation",), variants=("learned_gabor",), progress=False)
-    assert again["ablation"]["learned_gabor"]["test"] == res["ablation"]["learned_gabor"]["test"]
+    cell = out / res["ablation"]["learned_gabor"]["seeds"]["0"]["run"] / "checkpoint.pt"
+    before = cell.stat().st_mtime_ns
+    again = ablate(
+        _cfg(), out, tables=("ablation",), variants=("learned_gabor",), seeds=SEEDS, progress=False
+    )
+    assert again["ablation"]["learned_gabor"] == res["ablation"]["learned_gabor"]
+    assert cell.stat().st_mtime_ns == before
 
 
-def test_an_interrupted_variant_resumes_to_the_uninterrupted_result(result, tmp_path):
-    """Ctrl-C in the middle of a variant's training: the same command finishes it."""
+def test_a_changed_config_gets_its_own_cells(result):
+    cfg = _cfg().resolved()
+    a = seeded_config(cfg, "learned_gabor", 0)
+    b = seeded_config(cfg.with_section("train", lr=2e-3), "learned_gabor", 0)
+    c = seeded_config(cfg.with_section("electronics", gain_v=5.0), "learned_gabor", 0)
+    assert len({cell_hash(a), cell_hash(b), cell_hash(c), cell_hash(a.replace(seed=1))}) == 4
+    assert cell_hash(a) == cell_hash(seeded_config(cfg, "learned_gabor", 0))
+    assert a.data_seed == 0 and seeded_config(cfg, "learned_gabor", 3).data_seed == 0
+
+
+def test_an_interrupted_cell_resumes_to_the_uninterrupted_result(result, tmp_path):
+    """A kill in the middle of a cell's training: the same command finishes it."""
     out0, res0 = result
-    import shutil
-
-    from codesign.train import train
-
-    cfg = load_config("tiny").with_section("train", epochs=1)
     out = tmp_path / "ablate"
     shutil.copytree(out0, out)
-    shutil.rmtree(out / "learned_gabor")
-    from codesign.ablate import variant_config
-
-    train(
-        variant_config(cfg.resolved(), "learned_gabor"),
-        out / "learned_gabor",
-        stop_after_steps=1,
-        progress=False,
+    vcfg = seeded_config(_cfg().resolved(), "learned_gabor", 1)
+    d = cell_dir(out, "learned_gabor", vcfg)
+    shutil.rmtree(d)
+    train(vcfg, d, stop_after_steps=1, progress=False)
+    assert not (d / "metrics.json").exists() and not (d / "cell.json").exists()
+    again = ablate(
+        _cfg(), out, tables=("ablation",), variants=("learned_gabor",), seeds=SEEDS, progress=False
     )
-    assert not (out / "learned_gabor" / "metrics.json").exists()
-    again = ablate(cfg, out, tables=("ablation",), variants=("learned_gabor",), progress=False)
-    assert again["ablation"]["learned_gabor"]["test"] == res0["ablation"]["learned_gabor"]["test"]
+    want = res0["ablation"]["learned_gabor"]["seeds"]["1"]
+    got = again["ablation"]["learned_gabor"]["seeds"]["1"]
+    assert got["test_err_m_s"] == want["test_err_m_s"]
+
+
+def test_a_cell_from_another_config_is_an_error_not_reused(result, tmp_path):
+    out0, res0 = result
+    out = tmp_path / "ablate"
+    shutil.copytree(out0, out)
+    cell = out / res0["ablation"]["analytic"]["seeds"]["0"]["run"] / "cell.json"
+    js = json.loads(cell.read_text())
+    cell.write_text(json.dumps({**js, "config_hash": "0123456789ab"}))
+    with pytest.raises(AblationError, match="stale"):
+        ablate(
+            _cfg(), out, tables=("ablation",), variants=("analytic",), seeds=SEEDS, progress=False
+        )
+
+
+def test_ablation_run_picks_the_best_validation_seed(result):
+    out, res = result
+    cells = res["ablation"]["learned_gabor"]["seeds"]
+    best = min(cells, key=lambda s: cells[s]["val"]["rmse_m_s"])
+    assert ablation_run(out, "learned_gabor") == out / cells[best]["run"]
+    assert ablation_run(out, "learned_gabor", seed=1) == out / cells["1"]["run"]
+    with pytest.raises(AblationError, match="not 7"):
+        ablation_run(out, "learned_gabor", seed=7)
+
+
+def test_bad_seeds_are_rejected():
+    with pytest.raises(ValueError, match="distinct"):
+        ablate(_cfg(), "/nonexistent/never", seeds=(0, 0))
