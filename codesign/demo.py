@@ -47,6 +47,8 @@ class DemoScale:
         calibration_lights: lights fitted and validated.
         calibration_extras: also the trajectory, gradient, recovery and terrain studies.
         train_scale: multiplies the quick config's window and trajectory counts.
+        seeds: training seeds of the ablation (same data; mean +- std and paired intervals);
+            the odometry and the printed masks use the seed with the best validation RMSE.
         epochs: training epochs (None: the config's).
         eval_scale: :class:`EvalConfig` scale; eval_overrides: its fields to override.
         mc_samples: Monte Carlo samples of the mask fabrication check.
@@ -56,6 +58,7 @@ class DemoScale:
     calibration_lights: tuple[str, ...] = ("ambient", "led", "daylight")
     calibration_extras: bool = True
     train_scale: float = 1.0
+    seeds: tuple[int, ...] = (0, 1)
     epochs: int | None = None
     eval_scale: str = "tiny"
     eval_overrides: dict = field(default_factory=dict)
@@ -166,16 +169,23 @@ def _codesign(out: Path, sc: DemoScale, log) -> dict:
         out / "codesign",
         tables=("ablation",),
         variants=("learned_gabor", "fixed_gabor", "analytic"),
+        seeds=sc.seeds,
         progress=True,
     )
-    run = out / "codesign" / "learned_gabor"
-    return {"results": res, "learned_run": str(run)}
+    return {"results": res, "learned_run": str(_learned_run(out))}
+
+
+def _learned_run(out: Path) -> Path:
+    """The demo's Learned Gabor run: the ablation's best-validation seed."""
+    from .ablate import ablation_run
+
+    return ablation_run(out / "codesign", "learned_gabor")
 
 
 def _odometry(out: Path, sc: DemoScale, log) -> dict:
     from .evaluate import EvalConfig, resolve_run, run_evaluation
 
-    run = out / "codesign" / "learned_gabor"
+    run = _learned_run(out)
     cfg = EvalConfig.from_scale(sc.eval_scale, **sc.eval_overrides)
     summary = run_evaluation(cfg, resolve_run(run), out / "odometry", progress=True)
     return {
@@ -191,7 +201,7 @@ def _masks(out: Path, sc: DemoScale, log) -> dict:
     from mask_fab.checks import CheckSettings, run_checks
     from mask_fab.export import load_design, make_layout, resolve_process, write_artwork
 
-    design = load_design(run=out / "codesign" / "learned_gabor")
+    design = load_design(run=_learned_run(out))
     files, reports = {}, {}
     for proc_name in ("inkjet", "film-20k"):
         # one layout and one check run per process, written in both formats; artwork is
@@ -296,12 +306,17 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
         "trajectories over built-in textures; train, validation and test windows come from "
         "different textures and trajectories. Learned Gabor trains the mask parameters with "
         "the TCN; Fixed Gabor keeps the paper's masks; the analytical decoder fits phase and "
-        "frequency of s_cos, s_sin without a network. Speed errors on held-out textures:",
+        "frequency of s_cos, s_sin without a network. Each is trained once per seed "
+        f"({', '.join(map(str, cod['results']['seeds']))}) on the same windows. Speed errors "
+        "on held-out textures:",
         "",
     ]
     L += (out / "codesign" / "ablation.md").read_text().strip().splitlines()
     mp = msk["params"]
     L += [
+        "",
+        "The odometry and the printed masks below use the Learned Gabor seed with the "
+        f"lowest validation RMSE (`{_rel(Path(cod['learned_run']), out)}`).",
         "",
         f"Learned masks: xi0 = {_fmt(mp['xi0'])} cycles per mask width, sigma = "
         f"{_fmt(mp['sigma'])}, alpha = {_fmt(mp['alpha'])} "
@@ -360,7 +375,7 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
 
 def _training_curve(out: Path) -> None:
     """PNG of the learned run's loss and speed RMSE against step (from its log.csv)."""
-    log = out / "codesign" / "learned_gabor" / "log.csv"
+    log = _learned_run(out) / "log.csv"
     if not log.exists():
         return
     import csv
@@ -417,7 +432,9 @@ def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSum
         "calibration": _key(
             [base["calibration"], base["calibration_lights"], base["calibration_extras"]]
         ),
-        "codesign": _key([base["train_scale"], base["epochs"], _config_path("quick").read_text()]),
+        "codesign": _key(
+            [base["train_scale"], base["epochs"], base["seeds"], _config_path("quick").read_text()]
+        ),
     }
     keys["odometry"] = _key([keys["codesign"], base["eval_scale"], base["eval_overrides"]])
     keys["masks"] = _key([keys["codesign"], base["mc_samples"]])

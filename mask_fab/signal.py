@@ -41,7 +41,7 @@ try:  # the simulator's defaults are the single source of truth when available
     DIRECTIONAL_EXPONENT = float(_OpticsSettings().directional_exponent)
     READ_NOISE_V = float(_Electronics().read_noise_v)
 except ImportError:  # pragma: no cover - optics without its simulator
-    SIGNAL_GAIN_V = 18.0
+    SIGNAL_GAIN_V = 10.2284  # the published gain, optics.simulator.PUBLISHED_GAIN_V
     DIRECTIONAL_EXPONENT = 1.0
     READ_NOISE_V = 175e-6
 """Gain (V per unit optical signal, albedo x sr), the directional exponent n of

@@ -133,14 +133,38 @@ class OpticsSettings:
         _check(n, "shield_depth_m", self.shield_depth_m, 0, 1)
 
 
+def centre_pixel_solid_angle_sr(pixels: int, fov_deg: float) -> float:
+    """Exact solid angle (sr) of the centre pixel of a square pinhole view.
+
+    The view spans ``fov_deg`` over ``pixels`` pixels at unit focal distance, so the pitch is
+    p = 2 tan(fov / 2) / pixels; a p x p square centred on the axis at distance 1 subtends
+    4 asin(p^2 / (p^2 + 4)) (the rectangle formula 4 asin(ab / sqrt((a^2 + 4)(b^2 + 4)))).
+    """
+    if pixels < 1 or not 0 < fov_deg < 180:
+        raise SettingsError(f"need pixels >= 1 and fov_deg in (0, 180), got {pixels}, {fov_deg}")
+    p = 2 * math.tan(math.radians(fov_deg) / 2) / pixels
+    return 4 * math.asin(p * p / (p * p + 4))
+
+
+# The authors' published simulator: 1.2243e-3 V per unit of its pixel sum, a unit that is the
+# solid angle of the centre pixel of its 128-pixel, 70 deg pinhole view (1.1970e-4 sr), i.e.
+# 10.23 V per (albedo x sr) here (docs/optics.md). The paper's text prints 1.22e-4.
+PUBLISHED_GAIN_V_PER_UNIT = 1.2243e-3
+PUBLISHED_VIEW_PIXELS = 128
+PUBLISHED_VIEW_FOV_DEG = 70.0
+PUBLISHED_GAIN_V = PUBLISHED_GAIN_V_PER_UNIT / centre_pixel_solid_angle_sr(
+    PUBLISHED_VIEW_PIXELS, PUBLISHED_VIEW_FOV_DEG
+)
+
+
 @dataclass(frozen=True)
 class Electronics:
     """Gain, noise, quantisation and saturation of the detector channels.
 
     Attributes:
-        gain_v: volts per unit optical signal (albedo x sr), > 0. The default puts a uniform
-            albedo-0.5 ground under daylight at about 1 V on the Fixed Gabor detectors; a
-            calibration against rendered irradiance replaces it.
+        gain_v: volts per unit optical signal (albedo x sr), > 0. Default: the authors'
+            published gain converted to these units, :data:`PUBLISHED_GAIN_V` = 10.23 V
+            (docs/optics.md); a calibration against rendered irradiance replaces it.
         read_noise_v: standard deviation of Gaussian read noise, V, >= 0 (paper: 175 uV).
         adc_bits: ADC resolution over [0, full_scale_v], in [1, 32] (16).
         full_scale_v: clipping level, V, > 0 (3.2).
@@ -149,7 +173,7 @@ class Electronics:
             gain x optical signal only.
     """
 
-    gain_v: float = 18.0
+    gain_v: float = PUBLISHED_GAIN_V
     read_noise_v: float = 175e-6
     adc_bits: int = 16
     full_scale_v: float = 3.2

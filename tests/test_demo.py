@@ -5,6 +5,7 @@ import re
 
 import pytest
 
+from codesign.ablate import ablation_run
 from codesign.demo import STEPS, run_demo
 
 
@@ -50,21 +51,22 @@ def test_report_numbers_come_from_this_run(demo):
         row = next(line for line in md.splitlines() if line.startswith(f"| {name} |"))
         shown = [float(x) for x in _numbers(row)]
         assert shown[0] == pytest.approx(value, rel=1e-3)
-    # ablation rows: RMSE and MAE equal the ablation's results.json
+    # ablation rows: mean ± std over the seeds of the ablation's results.json
     res = json.loads((out / "codesign" / "results.json").read_text())
-    text = json.dumps(res)
-    for line in md.splitlines():
-        if line.startswith("| Learned Gabors") or line.startswith("| Fixed Gabors"):
-            rmse, mae = (float(x) for x in _numbers(line)[:2])
-            values = [float(v) for v in re.findall(r"\d+\.\d+(?:e-?\d+)?", text)]
-            assert any(abs(v - rmse) < 6e-5 for v in values)
-            assert any(abs(v - mae) < 6e-5 for v in values)
+    assert res["seeds"] == [0, 1] and "2 seeds (0, 1)" in md and "95 % CI over seeds" in md
+    for key in ("learned_gabor", "fixed_gabor"):
+        r = res["ablation"][key]
+        line = next(x for x in md.splitlines() if x.startswith(f"| {r['label']} |"))
+        rmse, rmse_sd, mae = (float(x) for x in _numbers(line)[:3])
+        assert rmse == pytest.approx(r["rmse_m_s"]["mean"], abs=6e-5)
+        assert rmse_sd == pytest.approx(r["rmse_m_s"]["std"], abs=6e-5)
+        assert mae == pytest.approx(r["mae_m_s"]["mean"], abs=6e-5)
     # odometry tables are the evaluation's own files, verbatim
     for name in ("table3.md", "table4.md"):
         for line in (out / "odometry" / name).read_text().strip().splitlines():
             assert line in md
     # learned mask parameters are the run's mask file
-    mp = (out / "codesign" / "learned_gabor" / "mask_params.toml").read_text()
+    mp = (ablation_run(out / "codesign", "learned_gabor") / "mask_params.toml").read_text()
     xi0 = float(re.search(r"xi0 = ([\d.]+)", mp).group(1))
     assert f"xi0 = {xi0:.4g}" in md
 
