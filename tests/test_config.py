@@ -14,7 +14,7 @@ from codesign.config import (
 def test_every_shipped_config_loads_and_round_trips():
     paths = shipped_configs()
     names = {p.stem for p in paths}
-    assert {"paper-sim", "robot", "quick", "tiny"} <= names
+    assert {"paper-sim", "robot", "quick", "tiny", "study"} <= names
     for p in paths:
         cfg = load_config(p)
         again = loads_config(cfg.dumps(), "roundtrip")
@@ -130,3 +130,11 @@ def test_train_cli_names_a_missing_calibration(tmp_path, capsys):
     assert rc == 2
     assert "calibration file not found: 'nope.toml'" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_data_seed_defaults_to_the_config_seed_and_is_validated():
+    c = loads_config("seed = 4\n", "s.toml")
+    assert c.data.seed == -1 and c.data_seed == 4
+    assert loads_config("seed = 4\n[data]\nseed = 0\n", "s.toml").data_seed == 0
+    with pytest.raises(ConfigError, match=r"\[data\] seed must be >= 0.*-2"):
+        loads_config("[data]\nseed = -2\n", "bad.toml")

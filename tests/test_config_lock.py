@@ -36,3 +36,24 @@ def test_paper_configs_match_the_paper(name, h_nom, top_speed, height_range):
     # the paper's training recipe: Adam 1e-4, batch 32, 100 epochs, Gaussian NLL
     assert (c.train.lr, c.train.batch_size, c.train.epochs, c.train.loss) == (1e-4, 32, 100, "nll")
     assert c.data.window_samples == 1000 and c.data.target_span_s == 0.1
+
+
+def test_study_config_is_locked():
+    """The study's size was set with benchmarks/study_cost.py for 3 seeds in 3 hours."""
+    c = load_config(CONFIGS / "study.toml")
+    assert c.name == "study" and c.seed == 0 and c.scale == 1.0 and c.device == "cpu"
+    assert c.geometry.h_nom_m == 0.06 and c.synth.max_speed_m_s == 0.4
+    assert (c.mask.kind, c.mask.xi0, c.mask.sigma, c.mask.alpha) == ("gabor", 6.0, 1.0, 1.0)
+    assert (c.data.n_train_windows, c.data.n_val_windows, c.data.n_test_windows) == (512, 64, 256)
+    # Table II's h_nom row is Table I's Learned Gabor run only at a base range of 0
+    assert c.data.height_range_frac == 0.0 and c.data.test_height_range_frac == 0.0
+    assert (c.train.epochs, c.train.batch_size, c.train.lr, c.train.loss) == (24, 16, 1e-3, "nll")
+    assert c.data.window_samples == 1000 and c.data.target_span_s == 0.1
+    assert c.data.seed == -1 and c.data_seed == 0
+
+
+def test_every_shipped_config_uses_the_published_gain():
+    from optics.simulator import PUBLISHED_GAIN_V
+
+    for path in sorted(CONFIGS.glob("*.toml")):
+        assert load_config(path).electronics.gain_v == PUBLISHED_GAIN_V, path.name
