@@ -177,3 +177,12 @@ def test_ablation_run_picks_the_best_validation_seed(result):
 def test_bad_seeds_are_rejected():
     with pytest.raises(ValueError, match="distinct"):
         ablate(_cfg(), "/nonexistent/never", seeds=(0, 0))
+
+
+def test_cli_rejects_malformed_seeds_without_a_traceback(tmp_path, capsys):
+    from codesign.cli import main
+
+    rc = main(["ablate", "--config", "tiny", "--out", str(tmp_path / "a"), "--seeds", "0,x"])
+    assert rc == 2
+    assert "--seeds must be comma-separated integers, got '0,x'" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
