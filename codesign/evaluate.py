@@ -136,7 +136,7 @@ def _run_test_textures(cfg) -> tuple:
     from .data import load_textures
 
     cfg = cfg.resolved()
-    return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.seed).test)
+    return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.data_seed).test)
 
 
 def masks_line(run: ResolvedRun) -> str:
