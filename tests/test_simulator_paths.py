@@ -285,12 +285,12 @@ def test_prepared_views_of_different_heights_concatenate():
 def test_height_node_interpolation_hat_gemm_equals_the_two_node_formula(h_spread):
     """The no-gradient interpolation of node tables (one hat-matrix GEMM over the chunk's
     nodes; beyond 64 nodes two gathers) against the obvious (1 - w) T[j] + w T[j + 1]."""
-    from optics.simulator import _HeightGrid
+    from optics.fast import HeightGrid
 
     geo = SensorGeometry()
     g = torch.Generator().manual_seed(0)
     h = geo.h_nom_m + h_spread * (torch.rand(3, 40, generator=g, dtype=torch.float64) - 0.5)
-    hg = _HeightGrid.build(h, geo)
+    hg = HeightGrid.build(h, geo)
     table = torch.randn(hg.h.numel(), 4, 7, generator=g)
     sl = slice(5, 30)
     idx, w = hg.index[:, sl], hg.weight[:, sl].float()[..., None, None]
