@@ -35,7 +35,7 @@ from pathlib import Path
 
 import torch
 
-from optics.io import atomic_write_text
+from optics.io import atomic_write_text, derive_seed
 from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
@@ -149,7 +149,7 @@ def _analytic(cfg: Config, ds: D.Dataset, prep: dict) -> dict:
     win = {}
     for s in ("train", "test"):
         opt = D.optical_signals(prep[s], mask, cfg)
-        g = torch.Generator().manual_seed(D._seed_of(cfg.seed, 0, "eval"))
+        g = torch.Generator().manual_seed(derive_seed(cfg.seed, 0, "eval"))
         win[s] = D.to_windows(opt, cfg.electronics, generator=g).numpy()
     dec = AnalyticalDecoder(FIXED_GABOR.xi0, cfg.geometry)
     dec.calibrate(win["train"], ds.windows["train"].target.numpy())
@@ -163,7 +163,7 @@ def _eval_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config)
     sd = SplitData(windows, prepared, None)
     if not any(p.requires_grad for p in model.mask.parameters()):
         sd = SplitData(windows, None, D.optical_signals(prepared, model.mask, cfg))
-    pred, _ = predict_split(model, sd, torch.device("cpu"), seed=D._seed_of(cfg.seed, 0, "eval"))
+    pred, _ = predict_split(model, sd, torch.device("cpu"), seed=derive_seed(cfg.seed, 0, "eval"))
     return error_stats(pred, windows.target.numpy())
 
 

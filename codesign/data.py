@@ -29,7 +29,6 @@ The decoder input is (2, T) = (s_cos, s_sin) in volts, each made zero-mean per w
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 
@@ -37,6 +36,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from optics.io import derive_seed
 from optics.masks import Mask
 from optics.simulator import (
     PreparedViews,
@@ -218,11 +218,6 @@ class Dataset:
         return json.dumps(self.split, indent=1, sort_keys=True)
 
 
-def _seed_of(*parts) -> int:
-    h = hashlib.blake2b(":".join(str(p) for p in parts).encode(), digest_size=8).digest()
-    return int.from_bytes(h, "little") % (2**63)
-
-
 def build_dataset(
     cfg: Config,
     *,
@@ -254,7 +249,7 @@ def build_dataset(
             span=span,
             height_range=thr if s == "test" else hr,
             tile_m=d.tile_m,
-            seed=_seed_of(cfg.seed, s, "windows"),
+            seed=derive_seed(cfg.seed, s, "windows"),
         )
     record = {
         "seed": cfg.seed,

@@ -388,14 +388,9 @@ def _training_curve(out: Path) -> None:
     for a in ax:
         a.legend(fontsize=7)
     fig.tight_layout()
-    import io
+    from optics.io import save_figure_atomic
 
-    from optics.io import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(out / "codesign" / "training_curve.png", buf.getvalue())
+    save_figure_atomic(fig, out / "codesign" / "training_curve.png", dpi=100)
 
 
 def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSummary:

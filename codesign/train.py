@@ -41,7 +41,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from optics.io import atomic_write_bytes, atomic_write_text
+from optics.io import atomic_write_bytes, atomic_write_text, derive_seed
 from optics.masks import Mask
 from optics.simulator import PreparedViews, signals_from_prepared
 
@@ -238,7 +238,7 @@ def make_split_data(
 
 # --------------------------------------------------------------------------- evaluation
 def _seed(*parts) -> int:
-    return D._seed_of(*parts)
+    return derive_seed(*parts)
 
 
 def _generator(seed: int, device: torch.device) -> torch.Generator:

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from .geometry import DETECTOR_NAMES, SensorGeometry
-from .io import save_npz_atomic
+from .io import save_figure_atomic, save_npz_atomic
 from .masks import FIXED_GABOR, Mask, MaskParams
 from .simulator import PATHS, Electronics, OpticsSettings, simulate
 from .textures import DEFAULT_PIXEL_SIZE_M, TileMosaic, resolve_texture
@@ -130,8 +130,6 @@ def plot_signals(sig: dict, path: Path, title: str = "") -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write_bytes
-
     fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     for k, name in enumerate(DETECTOR_NAMES):
         ax[0].plot(sig["t"], sig["detectors"][:, k], lw=0.8, label=name)
@@ -145,9 +143,4 @@ def plot_signals(sig: dict, path: Path, title: str = "") -> Path:
     if title:
         ax[0].set_title(title)
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=110)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 from pathlib import Path
@@ -10,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from optics.geometry import DETECTOR_NAMES
-from optics.io import atomic_write_bytes, save_npz_atomic
+from optics.io import save_figure_atomic, save_npz_atomic
 
 DEFAULT_VOLTS_PER_W_M2 = 1.0
 """Placeholder responsivity x transimpedance: volts per W/m^2 of detector irradiance."""
@@ -105,7 +104,4 @@ def preview_png(path: str | Path, images: np.ndarray, title: str = "", unit: str
     fig.colorbar(im, ax=ax, shrink=0.6, label=unit)
     if title:
         fig.suptitle(title)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=100)

@@ -24,7 +24,6 @@ block means over sqrt(number of blocks).
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -32,17 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from optics.geometry import DETECTOR_NAMES
+from optics.io import derive_seed
 
 from .scene import Pose, SensorScene, led_frame
 
 SAMPLES_PER_PASS = 1 << 18  # lanes in one kernel launch (all detectors together)
 N_BLOCKS = 32  # blocks per detector and pass for the standard error
 EPS_OFFSET = 1e-6  # m, ray origin offset from the ground
-
-
-def _seed64(*parts) -> int:
-    h = hashlib.blake2b(":".join(str(p) for p in parts).encode(), digest_size=8).digest()
-    return int.from_bytes(h, "little")
 
 
 def _rng(n: int, seed: int):
@@ -486,7 +481,9 @@ def measure(scene: SensorScene, pose: Pose, spp: int = 65536, seed: int = 0) -> 
     n = 4 * per
     for p in range(passes):
         det = dr.arange(mi.UInt32, n) // per
-        val, parts = _detector_values(scene, frame, det, n, _seed64("measure", seed, p))
+        val, parts = _detector_values(
+            scene, frame, det, n, derive_seed("measure", seed, p, bits=64)
+        )
         bs = dr.block_sum(val, per // N_BLOCKS)
         cls = []
         for j in range(5):
@@ -536,7 +533,7 @@ def render_trajectory(
     t0 = time.perf_counter()
     for i in range(n):
         pose = Pose(traj.x_m[i], traj.y_m[i], traj.yaw_rad[i], traj.h_m[i])
-        m = measure(scene, pose, spp, seed=_seed64("traj", seed, i) % (1 << 62))
+        m = measure(scene, pose, spp, seed=derive_seed("traj", seed, i, bits=64) % (1 << 62))
         irr[i], se[i], xt[i] = m.irradiance, m.stderr, m.crosstalk
         if progress is not None:
             progress(i + 1, n)
@@ -567,7 +564,7 @@ def render_views(
     det = pix // (r * r)
     ij = pix % (r * r)
     i, j = ij // r, ij % r
-    rng = _rng(n, _seed64("views", seed))
+    rng = _rng(n, derive_seed("views", seed, bits=64))
     w = tr.w
     px = dr.gather(mi.Float, mi.Float(tr.pxy[:, 0].astype(np.float32)), det)
     py = dr.gather(mi.Float, mi.Float(tr.pxy[:, 1].astype(np.float32)), det)
@@ -636,7 +633,7 @@ def response_kernel(
     e_sum = 0.0
     for p in range(passes):
         e, _, g = _backward_pass(
-            scene, frame, detector, per, _seed64("kernel", seed, p), False, True
+            scene, frame, detector, per, derive_seed("kernel", seed, p, bits=64), False, True
         )
         acc += g
         e_sum += e
@@ -667,7 +664,7 @@ def detector_passes(
     out = []
     for p in range(passes):
         e, _, _ = _backward_pass(
-            scene, frame, detector, spp, _seed64("grad", seed, p), False, False
+            scene, frame, detector, spp, derive_seed("grad", seed, p, bits=64), False, False
         )
         out.append(e)
     return np.array(out)
@@ -690,7 +687,9 @@ def film_gradient(
     n = scene.mask_resolution
     grads, es = [], []
     for p in range(passes):
-        e, g, _ = _backward_pass(scene, frame, detector, spp, _seed64("grad", seed, p), True, False)
+        e, g, _ = _backward_pass(
+            scene, frame, detector, spp, derive_seed("grad", seed, p, bits=64), True, False
+        )
         grads.append(g.reshape(4, n, n))
         es.append(e)
     g = np.stack(grads)

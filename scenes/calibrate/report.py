@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from optics.geometry import DETECTOR_NAMES
-from optics.io import atomic_write_text
+from optics.io import atomic_write_text, save_figure_atomic
 
 
 def _plt():
@@ -21,14 +21,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
-    import io
-
-    from optics.io import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=110, bbox_inches="tight")
 
 
 def _fig_scatter(run, path):
