@@ -3,9 +3,10 @@
 This is the one model of the light on the ground that every package uses (the simulator's
 two paths, ``scenes.calibrate``'s weight maps). Conventions (sensor frame, DESIGN.md: x
 forward, y left, z up, ground at z = -(h + f) below the photodiode plane, mask plane h above
-the ground): :attr:`Illumination.led_azimuth_rad` is the azimuth, counter-clockwise from +x,
-of the direction the LED's *axis* leans towards (its emission lobe's centre hits the ground
-on that side of the LED).
+the ground): the LED's axis is :func:`led_axis` of its tilt and azimuth, the azimuth
+counter-clockwise from +x of the direction the axis *leans towards* (its emission lobe's
+centre hits the ground on that side of the LED). ``scenes.config.Led`` uses the same
+function, so the rendered LED and this model's LED are one object.
 """
 
 from __future__ import annotations
@@ -18,6 +19,32 @@ import torch
 
 from .geometry import SensorGeometry
 from .settings import SettingsError, check_range
+
+
+def led_axis(tilt_rad: float, azimuth_rad: float) -> np.ndarray:
+    """(3,) unit emission axis, sensor frame: tilted ``tilt_rad`` from straight down (-z)
+    towards the azimuth ``azimuth_rad`` (counter-clockwise from +x):
+    (sin t cos az, sin t sin az, -cos t)."""
+    st, ct = math.sin(tilt_rad), math.cos(tilt_rad)
+    return np.array([st * math.cos(azimuth_rad), st * math.sin(azimuth_rad), -ct])
+
+
+def led_tilt_azimuth(axis) -> tuple[float, float]:
+    """The inverse of :func:`led_axis`: (tilt in [0, pi], azimuth in (-pi, pi]) of an axis
+    (azimuth 0 for a vertical axis)."""
+    ax, ay, az = (float(v) for v in axis)
+    rho = math.hypot(ax, ay)
+    return math.atan2(rho, -az), (math.atan2(ay, ax) if rho > 0 else 0.0)
+
+
+def led_face_axes(axis) -> tuple[np.ndarray, np.ndarray]:
+    """Unit in-plane axes (e1, e2) of a square emitter facing ``axis``: e1 = axis x z (or
+    axis x x for a near-vertical axis), e2 = axis x e1."""
+    axis = np.asarray(axis, dtype=np.float64)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(axis, ref)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(axis, e1)
 
 
 @dataclass(frozen=True)
@@ -33,8 +60,8 @@ class Illumination:
       (Lambert's contour formula over the faces that face the point; under the array the
       sky is about a fifth of the open sky);
     * the LED is a square emitter of side ``led_size_m`` (0: a point) centred at
-      (``led_xy_m``, ``led_height_above_mask_m``), its axis tilted ``led_tilt_rad`` from
-      straight down towards azimuth ``led_azimuth_rad``, radiant intensity
+      (``led_xy_m``, ``led_height_above_mask_m``), its axis :func:`led_axis` tilted
+      ``led_tilt_rad`` from straight down towards azimuth ``led_azimuth_rad``, radiant intensity
       I0 cos^m(angle to the axis): E = I0 cos^m(beta) cos(theta_g) / r^2 (theta_g the
       incidence at the ground), averaged over 3 x 3 sub-squares of the face. I0 is fixed by
       ``led_irradiance`` = I0 / z0^2, z0 the LED's height above the ground at h_nom (for an
@@ -48,7 +75,8 @@ class Illumination:
             below it, as on the robot).
         led_exponent: m of the cos^m emission lobe, in [0, 50] (1: Lambertian).
         led_tilt_rad: axis angle from straight down, in [0, pi/2].
-        led_azimuth_rad: sensor-frame direction the axis leans towards (0: +x), finite.
+        led_azimuth_rad: sensor-frame direction the axis leans towards, counter-clockwise
+            from +x (0: towards +x, pi: towards -x), in [-100, 100].
         led_size_m: side of the emitting square, m, in [0, 0.05].
         shadow_half_side_m: half side of the housing box shading the ambient light, m, in
             [0, 1] (0: no shadow).
@@ -92,26 +120,25 @@ class Illumination:
     def led_points(self) -> tuple[np.ndarray, np.ndarray]:
         """(P, 3) emitting points relative to (led_xy, mask plane), m, and the (3,) axis.
 
-        The face's in-plane axes are axis x z and axis x (axis x z) (the scenes' LED frame).
+        The face's in-plane axes are :func:`led_face_axes` (the scenes' LED frame too).
         """
-        st, ct = math.sin(self.led_tilt_rad), math.cos(self.led_tilt_rad)
-        axis = np.array(
-            [st * math.cos(self.led_azimuth_rad), st * math.sin(self.led_azimuth_rad), -ct]
-        )
+        axis = led_axis(self.led_tilt_rad, self.led_azimuth_rad)
         c = np.array([self.led_xy_m[0], self.led_xy_m[1], self.led_height_above_mask_m])
         if self.led_size_m == 0:
             return c[None], axis
-        ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        e1 = np.cross(axis, ref)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(axis, e1)
+        e1, e2 = led_face_axes(axis)
         half = 0.5 * self.led_size_m
         # midpoints of 3 x 3 sub-squares
         pts = [c + half * (a * e1 + b * e2) for a in (-2 / 3, 0, 2 / 3) for b in (-2 / 3, 0, 2 / 3)]
         return np.array(pts), axis
 
     def led_field(self, gx, gy, h, h_nom: float) -> torch.Tensor:
-        """The LED's relative irradiance at sensor-frame ground points (mask plane h up)."""
+        """The LED's relative irradiance at sensor-frame ground points (mask plane h up).
+
+        Per emitting point: E = I0 cos^m(beta) cos(theta_g) / r^2, beta the angle between the
+        axis and the ray to the ground point, theta_g its incidence at the ground, r its
+        length; I0 = led_irradiance z0^2 (z0 = h_nom + led_height_above_mask_m).
+        """
         pts, axis = self.led_points()
         m = self.led_exponent
         z0 = h_nom + self.led_height_above_mask_m

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
+from optics.illumination import led_axis
+
 
 class SceneConfigError(ValueError):
     """An invalid scene option (names the field and value)."""
@@ -85,9 +87,10 @@ class Led:
             centre, 5 cm below the photodiode plane (outside the default 9 cm shield, below
             its rim, so it lights the ground under the sensor through the gap).
         size_m: side of the square emitting area, m.
-        tilt_rad: rotation of its emitting normal from straight down (-z) towards -x (towards
-            the sensor when it sits ahead of it), rad.
-        azimuth_rad: rotation of the tilted LED about the vertical axis (0: tilted towards -x).
+        tilt_rad: angle of its emitting normal from straight down (-z), rad.
+        azimuth_rad: sensor-frame direction the normal leans towards, counter-clockwise from
+            +x (optics' one convention, :func:`optics.illumination.led_axis`); the default pi
+            tilts it towards -x, i.e. towards the sensor from its place ahead of it.
         power_w: radiant power into its hemisphere, W. A Lambertian emitter of area A and
             power P has radiance P / (pi A).
     """
@@ -96,7 +99,7 @@ class Led:
     position_m: tuple[float, float, float] = (0.06, 0.0, -0.05)
     size_m: float = 3e-3
     tilt_rad: float = math.radians(60.0)
-    azimuth_rad: float = 0.0
+    azimuth_rad: float = math.pi
     power_w: float = 0.05
 
     def __post_init__(self) -> None:
@@ -116,9 +119,8 @@ class Led:
         return self.power_w / (math.pi * self.size_m**2)
 
     def normal(self) -> tuple[float, float, float]:
-        """Unit emitting normal in the sensor frame."""
-        s, c = math.sin(self.tilt_rad), math.cos(self.tilt_rad)
-        return (-s * math.cos(self.azimuth_rad), -s * math.sin(self.azimuth_rad), -c)
+        """Unit emitting normal in the sensor frame (optics' :func:`led_axis`)."""
+        return tuple(float(v) for v in led_axis(self.tilt_rad, self.azimuth_rad))
 
 
 SKY_MODELS = ("uniform", "overcast")

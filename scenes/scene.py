@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from optics.geometry import SensorGeometry
+from optics.illumination import led_face_axes
 from optics.masks import Mask
 from optics.textures import Texture
 
@@ -184,10 +185,7 @@ def led_frame(config: SceneConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     """(centre, unit normal, half-axis e1, half-axis e2) of the LED square, sensor frame."""
     led = config.led
     n = np.array(led.normal())
-    a = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e1, e2 = led_face_axes(n)
     h = 0.5 * led.size_m
     return np.array(led.position_m, dtype=np.float64), n, e1 * h, e2 * h
 

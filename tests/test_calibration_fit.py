@@ -119,18 +119,97 @@ def test_weight_map_with_crosstalk_equals_optics_simulate(light):
         assert np.all(np.abs(e.numpy() / s1.numpy() - 1) < 3e-3), (e, s1)
 
 
-def test_optics_led_field_equals_the_scene_led():
-    """optics' tilted square LED, set from the scene's Led, is the scene model's irradiance."""
+def _scene_led_reference(led, gx, gy, h):
+    """Independent of optics: the renderer's emitter (scenes.scene.led_frame, the Mitsuba
+    LED's centre, normal and face axes), a Lambertian square of radiance P / (pi A) summed
+    over 3 x 3 sub-squares: E = (P / pi) cos(beta) cos(theta_g) / r^2 per unit of face."""
+    from scenes.config import SceneConfig
+    from scenes.scene import led_frame
+
+    c, n, e1, e2 = led_frame(SceneConfig(led=led))
+    out = 0.0
+    for a in (-2 / 3, 0.0, 2 / 3):
+        for b in (-2 / 3, 0.0, 2 / 3):
+            p = c + a * e1 + b * e2
+            vx, vy = p[0] - gx, p[1] - gy
+            vz = np.full_like(vx, p[2] + G.mask_distance_m + h)  # LED height above ground
+            r2 = vx * vx + vy * vy + vz * vz
+            r = np.sqrt(r2)
+            cos_l = np.clip(-(n[0] * vx + n[1] * vy + n[2] * vz) / r, 0.0, None)
+            out = out + (led.power_w / math.pi) * cos_l * np.clip(vz / r, 0, None) / r2 / 9
+    return out
+
+
+def test_one_led_field_for_optics_the_scene_and_the_calibration_model():
+    """The LED field the calibration uses is optics' Illumination.led_field (one function,
+    one azimuth convention) and equals the rendered emitter's closed form, for the default LED
+    (tilted 60 deg towards -x), a tilted square at azimuth 1 rad, and a negative tilt."""
     from scenes.calibrate.model import led_ground_irradiance, optics_led_nominal
     from scenes.config import Led
 
-    for led in (Led(on=True), Led(on=True, tilt_rad=0.3, azimuth_rad=1.0, size_m=5e-3)):
+    gx, gy = np.meshgrid(np.linspace(-0.08, 0.12, 41), np.linspace(-0.1, 0.1, 37))
+    leds = (
+        Led(on=True),
+        Led(on=True, tilt_rad=0.3, azimuth_rad=1.0, size_m=5e-3),
+        Led(on=True, tilt_rad=-0.4, azimuth_rad=0.5),
+    )
+    for led in leds:
         ill, e_ref = optics_led_nominal(G, led)
-        gx, gy = np.meshgrid(np.linspace(-0.08, 0.12, 41), np.linspace(-0.1, 0.1, 37))
+        # one convention: optics' axis is the scene's normal, its emitting points the scene's
+        np.testing.assert_allclose(ill.led_points()[1], led.normal(), atol=1e-15)
         for h in (0.045, 0.06, 0.075):
-            want = led_ground_irradiance(G, led, gx, gy, h)
-            got = e_ref * optics_field(ill, G, gx, gy, h)
+            want = _scene_led_reference(led, gx, gy, h)
+            got = led_ground_irradiance(G, led, gx, gy, h)
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * want.max())
+            np.testing.assert_allclose(e_ref * optics_field(ill, G, gx, gy, h), got, rtol=1e-12)
+    # the default LED sits ahead (+x) and leans towards -x: azimuth pi in optics' terms
+    ill, _ = optics_led_nominal(G, Led(on=True))
+    assert ill.led_azimuth_rad == pytest.approx(math.pi)
+    assert ill.led_tilt_rad == pytest.approx(math.radians(60))
+
+
+def test_led_field_closed_forms():
+    """Point LED, closed forms: untilted Lambertian E = E0 cos^4(theta) (E0 = I0 / z^2 below
+    it; cos(emit) = cos(incidence) = z / r); a cos^m lobe adds cos^m; tilted by t towards
+    azimuth az, directly below it E = E0 cos(t), and the lobe's side (towards az) is the
+    brighter at equal distance."""
+    from optics.illumination import Illumination
+
+    h, z_led = 0.06, 0.01  # LED 1 cm above the mask plane: z = h + 1 cm above the ground
+    z = h + z_led
+    g = SensorGeometry(h_nom_m=h)
+    r = torch.linspace(0.0, 0.15, 31, dtype=torch.float64)
+    for m in (1.0, 3.0):
+        ill = Illumination(
+            ambient=0.0, led_irradiance=2.0, led_height_above_mask_m=z_led, led_exponent=m
+        )
+        e = ill.led_field(r, torch.zeros_like(r), torch.tensor(h, dtype=torch.float64), h)
+        cos_t = z / torch.sqrt(z * z + r * r)
+        torch.testing.assert_close(e, 2.0 * cos_t ** (3 + m), rtol=1e-12, atol=0)
+    for az in (0.0, 2.0):
+        t = 0.5
+        ill = Illumination(
+            ambient=0.0,
+            led_irradiance=1.0,
+            led_height_above_mask_m=z_led,
+            led_tilt_rad=t,
+            led_azimuth_rad=az,
+        )
+        zero = torch.zeros(1, dtype=torch.float64)
+        e0 = ill.led_field(zero, zero, torch.tensor(h, dtype=torch.float64), h)
+        assert float(e0) == pytest.approx(math.cos(t), rel=1e-12)
+        d = 0.05 * torch.tensor([math.cos(az), math.sin(az)], dtype=torch.float64)
+        e_near = ill.led_field(d[:1], d[1:], torch.tensor(h, dtype=torch.float64), h)
+        e_far = ill.led_field(-d[:1], -d[1:], torch.tensor(h, dtype=torch.float64), h)
+        assert float(e_near) > 1.5 * float(e_far)
+    # the simulator's path sees the same function: relative_irradiance adds it to ambient
+    ill = Illumination(ambient=0.3, led_irradiance=1.0, led_tilt_rad=0.5, led_azimuth_rad=2.0)
+    gx = torch.linspace(-0.05, 0.05, 7, dtype=torch.float64)
+    gy = torch.zeros_like(gx)
+    hh = torch.tensor(h, dtype=torch.float64)
+    torch.testing.assert_close(
+        ill.relative_irradiance(gx, gy, hh, g), 0.3 + ill.led_field(gx, gy, hh, g.h_nom_m)
+    )
 
 
 def test_sky_view_fraction_limits_and_a_numerical_integral():

@@ -13,9 +13,10 @@ What the simulator leaves out and this module adds (for calibration and the repo
 * **crosstalk**: the same ray from q_k may cross a *neighbour's* film j; its weight is
   [b * M_j](m) D Omega(m - q_k) times the visibility of the ray below the mask plate (the
   light shield's walls cut it off; baffles block it entirely);
-* **illumination** as the scene has it: the idealised ambient light, a tilted Lambertian LED
-  (point source), and uniform daylight shadowed by the housing/shield box (its sky view
-  factor by Lambert's polygon formula).
+* **illumination** as the scene has it, in optics' own terms (:class:`Illumination`, the one
+  LED field and sky shading of the project): the idealised ambient light, the tilted
+  Lambertian LED square, and uniform daylight shadowed by the housing/shield box (its sky
+  view factor by Lambert's polygon formula).
 
 The render's ground albedo is bilinear between texel centres, so the rendered response kernel
 is K_ij = int w(g) hat_ij(g) dg; :func:`tent` applies that (to second order) to weights
@@ -32,11 +33,11 @@ import torch
 import torch.nn.functional as F
 
 from optics.geometry import SensorGeometry
+from optics.illumination import Illumination, led_tilt_azimuth
 from optics.masks import Mask
-from optics.simulator import (
+from optics.settings import OpticsSettings
+from optics.weights import (
     BlurredProfiles,
-    Illumination,
-    OpticsSettings,
     band_weights_y,
     detector_weight,
     shield_visibility,
@@ -288,7 +289,7 @@ def daylight_optics(geometry: SensorGeometry, housing: Housing) -> Illumination:
 
 def sky_view_fraction(geometry: SensorGeometry, housing: Housing, gx, gy, h: float) -> np.ndarray:
     """Fraction of a uniform sky's irradiance reaching ground points (gx, gy) (sensor frame)
-    past the housing / shield box: optics' :func:`~optics.simulator.sky_view_fraction`."""
+    past the housing / shield box: optics' :func:`~optics.illumination.sky_view_fraction`."""
     ill = daylight_optics(geometry, housing)
     t = torch.as_tensor(np.asarray(gx, dtype=np.float64))
     u = torch.as_tensor(np.asarray(gy, dtype=np.float64))
@@ -296,47 +297,26 @@ def sky_view_fraction(geometry: SensorGeometry, housing: Housing, gx, gy, h: flo
 
 
 def led_ground_irradiance(geometry: SensorGeometry, led: Led, gx, gy, h: float) -> np.ndarray:
-    """Irradiance (W/m^2) of the scene's tilted Lambertian LED square on the ground (a 3 x 3
-    grid of points over its face: it sits a few mm above the ground at low heights)."""
-    from ..config import SceneConfig
-    from ..scene import led_frame
-
-    c, _n, e1, e2 = led_frame(SceneConfig(led=led))
-    out = 0.0
-    for a in (-2 / 3, 0.0, 2 / 3):
-        for b in (-2 / 3, 0.0, 2 / 3):
-            out = out + _led_point(geometry, led, c + a * e1 + b * e2, gx, gy, h) / 9.0
-    return out
-
-
-def _led_point(geometry: SensorGeometry, led: Led, c, gx, gy, h: float) -> np.ndarray:
-    f = geometry.mask_distance_m
-    nrm = np.array(led.normal())
-    vx, vy = c[0] - np.asarray(gx), c[1] - np.asarray(gy)
-    vz = np.full_like(vx, c[2] + f + h)  # LED height above the ground
-    r2 = vx * vx + vy * vy + vz * vz
-    r = np.sqrt(r2)
-    cos_p = np.clip(vz / r, 0.0, None)
-    cos_l = np.clip(-(nrm[0] * vx + nrm[1] * vy + nrm[2] * vz) / r, 0.0, None)
-    return (led.power_w / math.pi) * cos_l * cos_p / r2
+    """Irradiance (W/m^2) of the scene's tilted Lambertian LED square on the ground: optics'
+    own LED field (:meth:`optics.illumination.Illumination.led_field`, a 3 x 3 grid of points
+    over its face: it sits a few mm above the ground at low heights) times its E_ref."""
+    ill, e_ref = optics_led_nominal(geometry, led)
+    return e_ref * optics_field(ill, geometry, gx, gy, h)
 
 
 def optics_led_nominal(
     geometry: SensorGeometry, led: Led, *, idealised: bool = False
 ) -> tuple[Illumination, float]:
     """The optics Illumination of the scene's LED without fitting, and its E_ref (W/m^2):
-    a Lambertian (m = 1) square of the LED's size, position and tilt, I0 = P / pi.
+    a Lambertian (m = 1) square of the LED's size, position and axis, I0 = P / pi, so
+    E = (P / pi) cos(beta) cos(theta_g) / r^2 per unit of face. Scene and optics share
+    one axis convention (:func:`optics.illumination.led_axis`); the axis is only rewritten
+    with a tilt in [0, pi] (a negative scene tilt leans the other way).
     ``idealised``: the simulator's old approximation, a downward point at the same place."""
     f = geometry.mask_distance_m
     z_above_mask = led.position_m[2] + f
-    tilt = dict(
-        led_tilt_rad=abs(led.tilt_rad),
-        # scenes tilt the axis towards -(cos az, sin az), optics towards +(cos az, sin az)
-        led_azimuth_rad=math.remainder(
-            led.azimuth_rad + (math.pi if led.tilt_rad >= 0 else 0.0), 2 * math.pi
-        ),
-        led_size_m=led.size_m,
-    )
+    tilt_rad, azimuth_rad = led_tilt_azimuth(led.normal())
+    tilt = dict(led_tilt_rad=tilt_rad, led_azimuth_rad=azimuth_rad, led_size_m=led.size_m)
     ill = Illumination(
         ambient=0.0,
         led_irradiance=1.0,
