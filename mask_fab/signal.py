@@ -1,18 +1,24 @@
-"""A simple, documented 1-D signal model of the printed masks (used by the checks).
+"""The signal of the printed masks for the checks: optics' forward model on stripe textures.
 
-The analytic simulator of ``optics`` is the reference for signals; until it is wired in here,
-the checks use this model, which keeps only what fabrication changes:
+The signal is optics' (:mod:`optics.simulator`), evaluated for what fabrication changes with
+optics' own kernels and defaults: the gain and read noise are :class:`optics.electronics.
+Electronics`' defaults, the detector weight D Omega is :func:`optics.weights.detector_weight`
+(with :class:`optics.settings.OpticsSettings`' directional exponent), the photodiode blur
+width is ``geometry.blur_width_mask_m(h)``. Only the evaluation is specialised, so that a
+print can be judged at a few um (the simulator's grids are ~100 um): for a texture constant
+along y the fast path's column profile of a band is the texture times the band's y-integral
+of D Omega, and the signal is a 1-D correlation along x, evaluated here on a fine grid
+(``tests/test_mask_fab.py`` checks it against ``optics.simulate``'s reference path):
 
 * the ground texture is a *stripe texture* (constant along y, the paper's 1-D theory and the
   texture a Gabor mask responds to most); it is white noise at the simulator's resolution:
   independent uniform [0, 1] values on a grid of ``W / SIM_PIXELS`` in the mask plane (the
   paper resamples each view to 128 x 128), linearly interpolated;
-* the detector signal is, as in ``optics.simulator``,
+* the detector signal is optics'
   ``G * integral of I_b(x) T(x, y) D Omega / dA dx dy`` over the mask square, with ``G`` the
   simulator's default gain (V per unit optical signal), ``I_b`` the texture blurred by the
   photodiode area (a box of width ``geometry.blur_width_mask_m(h)`` in the mask plane,
-  DESIGN.md), ``D = cos^n(theta)`` and ``Omega / dA = f / r^3`` the solid angle per unit
-  mask area seen from the photodiode centre (r its distance);
+  DESIGN.md), ``D Omega / dA = f^(n+1) / r^(n+3)`` (``detector_weight`` per unit area);
 * the printed transmittance is exactly what the artwork makes on the process
   (``BandArt.t_print``, averaged onto a fine grid).
 
@@ -27,25 +33,35 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from scipy.fft import irfft, next_fast_len, rfft
 from scipy.ndimage import uniform_filter1d
 from scipy.optimize import minimize_scalar
 
+from optics.electronics import Electronics
+from optics.settings import OpticsSettings
+from optics.weights import detector_weight
+
 from .layout import BandArt, Layout, design_profiles
 
-try:  # the simulator's defaults are the single source of truth when available
-    from optics.simulator import Electronics as _Electronics
-    from optics.simulator import OpticsSettings as _OpticsSettings
-
-    SIGNAL_GAIN_V = float(_Electronics().gain_v)
-    DIRECTIONAL_EXPONENT = float(_OpticsSettings().directional_exponent)
-    READ_NOISE_V = float(_Electronics().read_noise_v)
-except ImportError:  # pragma: no cover - optics without its simulator
-    SIGNAL_GAIN_V = 18.0
-    DIRECTIONAL_EXPONENT = 1.0
-    READ_NOISE_V = 175e-6
+OPTICS = OpticsSettings()
+"""The detector model the checks use: optics' defaults."""
+SIGNAL_GAIN_V = float(Electronics().gain_v)
+DIRECTIONAL_EXPONENT = float(OPTICS.directional_exponent)
+READ_NOISE_V = float(Electronics().read_noise_v)
 """Gain (V per unit optical signal, albedo x sr), the directional exponent n of
-D = cos^n(theta), and the read noise (V): ``optics.simulator``'s defaults."""
+D = cos^n(theta), and the read noise (V): optics' defaults."""
+
+
+def weight_density(x_m, y_m, f_m: float) -> np.ndarray:
+    """D Omega per unit mask area, f^(n+1) / r^(n+3), at mask-local (x, y) relative to the
+    photodiode axis: optics' :func:`~optics.weights.detector_weight` (numpy in and out)."""
+    x = torch.as_tensor(np.asarray(x_m, dtype=np.float64))
+    y = torch.as_tensor(np.asarray(y_m, dtype=np.float64))
+    x, y = torch.broadcast_tensors(x, y)
+    return detector_weight(x, y, f_m, 1.0, OPTICS).numpy()
+
+
 SIM_PIXELS = 128
 """Pixels across one mask width in the simulator's views (the paper: 128 x 128)."""
 
@@ -77,15 +93,13 @@ def row_weights(layout: Layout, centres: np.ndarray, n_gauss: int = 24) -> list[
     """Per detector, (R, N): integral over each row's y of D Omega / dA = f^(n+1) / r^(n+3)
     at mask-local x (m); the mask square is centred under its photodiode."""
     f = layout.geometry.mask_distance_m
-    n = DIRECTIONAL_EXPONENT
     gx, gw = np.polynomial.legendre.leggauss(n_gauss)
     out = []
     for ma in layout.masks:
         rows = []
         for b in ma.bands:
             y = 0.5 * (b.y0_m + b.y1_m) + 0.5 * (b.y1_m - b.y0_m) * gx
-            r2 = f**2 + centres[:, None] ** 2 + y[None, :] ** 2
-            dens = f ** (n + 1) / r2 ** ((n + 3) / 2)
+            dens = weight_density(centres[:, None], y[None, :], f)
             rows.append(0.5 * (b.y1_m - b.y0_m) * dens @ gw)
         out.append(np.stack(rows))
     return out
@@ -237,7 +251,6 @@ def prepare_residue(layout: Layout, *, h_m: float | None = None, dx_m: float = 4
     w = geo.mask_side_m
     tex = w / SIM_PIXELS
     f = geo.mask_distance_m
-    nexp = DIRECTIONAL_EXPONENT
     ky = np.arange(-w / 2 - b / 2 - 2 * tex, w / 2 + b / 2 + 2 * tex, tex)
     des_all = design_on_grid(layout, gc)
     nb = max(1, round(b / dx))
@@ -255,8 +268,7 @@ def prepare_residue(layout: Layout, *, h_m: float | None = None, dx_m: float = 4
         acc_i = np.zeros((ky.size, gc.size))
         for s0 in range(0, yn.size, 512):
             sl = slice(s0, s0 + 512)
-            r2 = f**2 + gc[None, :] ** 2 + yn[sl, None] ** 2
-            wt = wn[sl, None] * f ** (nexp + 1) / r2 ** ((nexp + 3) / 2)
+            wt = wn[sl, None] * weight_density(gc[None, :], yn[sl, None], f)
             acc_e += psi[:, sl] @ (wt * er[ri[sl]])
             acc_i += psi[:, sl] @ (wt * de[ri[sl]])
         err_r.append(uniform_filter1d(acc_e, nb, axis=1, mode="constant"))

@@ -381,3 +381,46 @@ def test_run_folder_geometry_and_h_nom_override(tmp_path, capsys):
     with pytest.raises(FileNotFoundError):
         load_design(run=tmp_path / "missing")
     assert Path(out).stat().st_size > 1000
+
+
+def test_stripe_signal_is_optics_forward_model(inkjet_layout):
+    """mask_fab's stripe-texture signal (the print, noise-free) is optics.simulate's (the
+    design, reference path) on the same texture and motion: one forward model. They differ by
+    the print's residue (~0.1 mV) and optics' texture resampling (its raster is bilinear
+    again on a half-pixel grid, ~1 % of the AC signal); a wrong gain, weight, sign or phase
+    would show as tens of %."""
+    import torch
+
+    from mask_fab.signal import SIM_PIXELS, texture_knots
+    from optics.masks import Mask
+    from optics.simulator import Electronics, simulate
+    from optics.textures import Texture
+
+    geo, fs, n_t, seed, v = inkjet_layout.geometry, 1000.0, 200, 5, 0.3
+    sc, ss = simulate_pairs(
+        inkjet_layout, Perturbation(), np.array([v]), fs=fs, n_t=n_t, seed=seed, read_noise_v=0.0
+    )
+    # the texture simulate_pairs drew, as an optics Texture (stripes, constant along y)
+    h, f, w = geo.h_nom_m, geo.mask_distance_m, geo.mask_side_m
+    t = np.arange(n_t) / fs
+    span = v * t[-1] + 2 * (w + geo.pitch_m) * (f + h) / f
+    ps = w * (f + h) / f / SIM_PIXELS
+    n = np.arange(-span, span + ps, ps).size
+    kv = texture_knots(np.random.default_rng(seed), n, "natural")
+    tex = Texture(np.tile(kv, (4, 1)).astype(np.float32), ps)
+    x0 = (0.5 - n / 2) * ps + span - geo.mount_offset_m  # knot 0 of mask_fab at texel 0
+    poses = np.stack([t, v * t + x0, 0 * t, 0 * t, h + 0 * t], 1)
+    with torch.no_grad():
+        r = simulate(
+            poses,
+            tex,
+            Mask(inkjet_layout.params, learnable=False),
+            geo,
+            electronics=Electronics(enabled=False),
+            path="reference",
+        )
+    for ours, theirs in ((sc[0], r.s_cos[0].numpy()), (ss[0], r.s_sin[0].numpy())):
+        a, b = ours - ours.mean(), theirs - theirs.mean()
+        rms = np.sqrt(np.mean(b**2))
+        assert rms > 0.02  # tens of mV: a real signal
+        assert np.sqrt(np.mean((a - b) ** 2)) < 0.025 * rms
