@@ -3,8 +3,8 @@
 ``mvio calibrate`` (``scenes.calibration``) fits the simulator against rendered irradiance and
 writes ``calibration.toml``; this module only reads, validates and applies it (optics never
 imports scenes). Without a file the simulator runs on its documented defaults
-(:class:`~optics.simulator.OpticsSettings`, :class:`~optics.simulator.Electronics`,
-:class:`~optics.simulator.Illumination`, :class:`~optics.geometry.SensorGeometry`).
+(:class:`~optics.settings.OpticsSettings`, :class:`~optics.electronics.Electronics`,
+:class:`~optics.illumination.Illumination`, :class:`~optics.geometry.SensorGeometry`).
 
 Layout (SI units everywhere; see docs/calibration.md)::
 
@@ -57,8 +57,10 @@ from pathlib import Path
 
 import tomllib
 
+from .electronics import Electronics
 from .geometry import SensorGeometry
-from .simulator import Electronics, Illumination, OpticsSettings
+from .illumination import Illumination
+from .settings import OpticsSettings
 
 CALIBRATION_FORMAT = 1
 LIGHT_NAMES = ("ambient", "led", "daylight")
@@ -101,30 +103,19 @@ class LightCalibration:
     """Fitted illumination and gain for one light (``ambient``, ``led`` or ``daylight``).
 
     Attributes:
-        reference_irradiance_w_m2: ground irradiance that relative illumination 1 means, W/m^2.
-        volts_per_w_m2: front-end gain, volts per W/m^2 of photodiode irradiance.
-        ambient, led_irradiance, led_xy_m, led_height_above_mask_m, led_exponent,
-            led_tilt_rad, led_azimuth_rad, led_size_m, shadow_half_side_m, shadow_depth_m,
-            shadow_top_m: the :class:`~optics.simulator.Illumination` fields (relative units,
-            metres, radians).
-        crosstalk: :attr:`~optics.simulator.OpticsSettings.crosstalk` under this light's
+        reference_irradiance_w_m2: ground irradiance that relative illumination 1 means, W/m^2,
+            in (0, 1e6].
+        volts_per_w_m2: front-end gain, volts per W/m^2 of photodiode irradiance, in (0, 1e6].
+        illumination: the fitted :class:`~optics.illumination.Illumination` (relative units,
+            metres, radians); in the file its fields sit flat in the light's table.
+        crosstalk: :attr:`~optics.settings.OpticsSettings.crosstalk` under this light's
             housing (0: baffles, or not modelled), in [0, 2].
         stderr: standard errors of fitted fields (field name -> value), may be empty.
     """
 
     reference_irradiance_w_m2: float
     volts_per_w_m2: float = 1.0
-    ambient: float = 1.0
-    led_irradiance: float = 0.0
-    led_xy_m: tuple[float, float] = (0.0, 0.0)
-    led_height_above_mask_m: float = 0.02
-    led_exponent: float = 1.0
-    led_tilt_rad: float = 0.0
-    led_azimuth_rad: float = 0.0
-    led_size_m: float = 0.0
-    shadow_half_side_m: float = 0.0
-    shadow_depth_m: float = 0.045
-    shadow_top_m: float = 0.5e-3
+    illumination: Illumination = Illumination()
     crosstalk: float = 0.0
     stderr: dict = field(default_factory=dict)
 
@@ -133,20 +124,15 @@ class LightCalibration:
         _num(w, "reference_irradiance_w_m2", self.reference_irradiance_w_m2, 0, 1e6, lo_open=True)
         _num(w, "volts_per_w_m2", self.volts_per_w_m2, 0, 1e6, lo_open=True)
         _num(w, "crosstalk", self.crosstalk, 0, 2)
-        try:
-            self.illumination()
-        except ValueError as e:
-            raise CalibrationError(str(e)) from e
+        if not isinstance(self.illumination, Illumination):
+            raise CalibrationError(
+                f"{w}.illumination must be an Illumination, got {type(self.illumination).__name__}"
+            )
 
     @property
     def gain_v(self) -> float:
         """Simulator gain: volts per unit optical signal (albedo x sr)."""
         return self.volts_per_w_m2 * self.reference_irradiance_w_m2 / math.pi
-
-    def illumination(self) -> Illumination:
-        kw = {k: getattr(self, k) for k in ILLUMINATION_KEYS}
-        kw["led_xy_m"] = tuple(self.led_xy_m)
-        return Illumination(**kw)
 
 
 ILLUMINATION_KEYS = tuple(f.name for f in fields(Illumination))
@@ -173,7 +159,7 @@ class Calibration:
             together) and the rendered share of each detector's light through neighbours'
             films (findings; each light's own ``crosstalk`` is what is applied).
         shield_half_side_m, shield_depth_m: the light shield the crosstalk was fitted with
-            (:class:`~optics.simulator.OpticsSettings` fields), or None (its defaults).
+            (:class:`~optics.settings.OpticsSettings` fields), or None (its defaults).
         stderr: standard errors of the [optics] fields. metrics: informational numbers.
         source: free text (how it was made).
     """
@@ -242,7 +228,7 @@ class Calibration:
                 "crosstalk": lc.crosstalk,
             }
             for k in ILLUMINATION_KEYS:
-                v = getattr(lc, k)
+                v = getattr(lc.illumination, k)
                 t[k] = [float(x) for x in v] if k == "led_xy_m" else float(v)
             for k, v in lc.stderr.items():
                 t[f"{k}_stderr"] = list(v) if isinstance(v, tuple | list) else v
@@ -341,9 +327,10 @@ class Calibration:
                         se[k] = tuple(_num(where, f"{k}_stderr", x, 0) for x in v)
                     else:
                         se[k] = _num(where, f"{k}_stderr", v, 0)
+            own = {k: kw.pop(k) for k in list(kw) if k not in ILLUMINATION_KEYS}
             try:
-                lights[name] = LightCalibration(**kw, stderr=se)
-            except CalibrationError as e:
+                lights[name] = LightCalibration(**own, illumination=Illumination(**kw), stderr=se)
+            except ValueError as e:  # SettingsError of Illumination, or CalibrationError
                 raise CalibrationError(f"{where}: {e}") from e
         ct = data.get("crosstalk", {})
         _check_keys(
@@ -437,7 +424,7 @@ def apply_calibration(
         **shield,
     )
     el = replace(electronics, gain_v=lc.gain_v)
-    return opt, el, lc.illumination()
+    return opt, el, lc.illumination
 
 
 def calibrated_geometry(

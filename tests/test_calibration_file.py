@@ -15,7 +15,7 @@ from optics.calibration import (
     load_calibration,
 )
 from optics.geometry import SensorGeometry
-from optics.simulator import Electronics, OpticsSettings
+from optics.simulator import Electronics, Illumination, OpticsSettings
 
 
 def sample() -> Calibration:
@@ -26,11 +26,16 @@ def sample() -> Calibration:
             "led": LightCalibration(
                 31.5,
                 volts_per_w_m2=0.5,
-                ambient=0.0,
-                led_irradiance=1.0,
-                led_xy_m=(0.055, 0.001),
-                led_height_above_mask_m=-0.03,
-                led_exponent=1.7,
+                illumination=Illumination(
+                    ambient=0.0,
+                    led_irradiance=1.0,
+                    led_xy_m=(0.055, 0.001),
+                    led_height_above_mask_m=-0.03,
+                    led_exponent=1.7,
+                    led_tilt_rad=1.047,
+                    led_azimuth_rad=3.1416,
+                    led_size_m=0.003,
+                ),
                 stderr={"reference_irradiance_w_m2": 0.1, "led_xy_m": (1e-4, 2e-4)},
             ),
             "daylight": LightCalibration(22.0),
@@ -48,7 +53,8 @@ def test_round_trip(tmp_path):
     path = cal.save(tmp_path / "calibration.toml")
     back = load_calibration(path)
     assert back == cal
-    assert back.lights["led"].led_xy_m == (0.055, 0.001)
+    assert back.lights["led"].illumination.led_xy_m == (0.055, 0.001)
+    assert back.lights["led"].illumination.led_azimuth_rad == 3.1416
     assert back.stderr["crosstalk_scale"] == pytest.approx(0.004)
 
 
@@ -141,4 +147,76 @@ def test_wrong_units_give_clear_errors(tmp_path):
     # a string where a number belongs
     p = _text(tmp_path, '\n[lights.led]\nreference_irradiance_w_m2 = "31 W/m^2"\n')
     with pytest.raises(CalibrationError, match="must be a finite number"):
+        load_calibration(p)
+
+
+OLD_FILE = """\
+[calibration]
+format = 1
+source = "mvio calibrate --scale small"
+h_nom_m = 0.06
+
+[optics]
+directional_exponent = 1.01
+directional_exponent_stderr = 0.01
+photodiode_side_m = 0.00089
+
+[lights.led]
+reference_irradiance_w_m2 = 31.0
+reference_irradiance_w_m2_stderr = 0.1
+volts_per_w_m2 = 1.0
+ambient = 0.0
+led_irradiance = 1.0
+led_xy_m = [0.06, 0.0]
+led_height_above_mask_m = -0.0386
+led_exponent = 1.0
+led_tilt_rad = 1.047
+led_azimuth_rad = 3.1416
+led_size_m = 0.003
+shadow_half_side_m = 0.0
+shadow_depth_m = 0.045
+shadow_top_m = 0.0005
+crosstalk = 1.0
+
+[lights.daylight]
+reference_irradiance_w_m2 = 120.0
+shadow_half_side_m = 0.045
+
+[crosstalk]
+scale = 1.0
+fraction = [0.17, 0.15, 0.16, 0.17]
+"""
+
+
+def test_a_file_written_before_light_calibration_held_an_illumination_still_loads(tmp_path):
+    """The file contract: flat Illumination fields in each light's table, as written by the
+    earlier LightCalibration, load into LightCalibration.illumination; missing fields take
+    Illumination's defaults; the result writes back to the same numbers."""
+    p = tmp_path / "old.toml"
+    p.write_text(OLD_FILE)
+    cal = load_calibration(p)
+    led = cal.lights["led"]
+    assert led.illumination == Illumination(
+        ambient=0.0,
+        led_irradiance=1.0,
+        led_xy_m=(0.06, 0.0),
+        led_height_above_mask_m=-0.0386,
+        led_tilt_rad=1.047,
+        led_azimuth_rad=3.1416,
+        led_size_m=0.003,
+    )
+    assert led.reference_irradiance_w_m2 == 31.0 and led.crosstalk == 1.0
+    assert led.stderr == {"reference_irradiance_w_m2": 0.1}
+    day = cal.lights["daylight"].illumination
+    assert day.ambient == 1.0 and day.shadow_half_side_m == 0.045  # defaults + the file
+    back = load_calibration(cal.save(tmp_path / "again.toml"))
+    assert back == cal
+    _, _, ill = apply_calibration(cal, "led")
+    assert ill is led.illumination
+
+
+def test_an_invalid_illumination_in_a_file_is_named(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(OLD_FILE.replace("led_irradiance = 1.0", "led_irradiance = 0.0"))
+    with pytest.raises(CalibrationError, match=r"\[lights.led\].*both 0 \(no light\)"):
         load_calibration(p)

@@ -89,6 +89,7 @@ def test_calibration_lands_in_the_config_and_its_file():
     run's config.toml keeps it (no need for the calibration file), and bad uses are named."""
     from codesign.config import ConfigError, loads_config, with_calibration
     from optics.calibration import Calibration, LightCalibration
+    from optics.illumination import Illumination
 
     cal = Calibration(
         directional_exponent=1.07,
@@ -96,8 +97,7 @@ def test_calibration_lands_in_the_config_and_its_file():
         lights={
             "daylight": LightCalibration(
                 reference_irradiance_w_m2=100.0,
-                shadow_half_side_m=0.045,
-                shadow_depth_m=0.045,
+                illumination=Illumination(shadow_half_side_m=0.045, shadow_depth_m=0.045),
                 crosstalk=0.97,
             )
         },

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optics.calibration import ILLUMINATION_KEYS, Calibration, LightCalibration
+from optics.calibration import Calibration, LightCalibration
 from optics.geometry import SensorGeometry
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings, simulate
@@ -385,12 +385,11 @@ class _Run:
         a = self.geometry.photodiode_side_m
         lights = {}
         for lt, of in self.optics_fits.items():
-            il = of.illumination
             lights[lt] = LightCalibration(
                 reference_irradiance_w_m2=of.e_ref,
+                illumination=of.illumination,
                 crosstalk=of.crosstalk,
                 stderr=of.stderr,
-                **{k: getattr(il, k) for k in ILLUMINATION_KEYS},
             )
         xt = [v for v in self.full.crosstalk.values()]
         if xt:
