@@ -116,23 +116,23 @@ def _step(out: Path, name: str, key: str, fn: Callable[[], dict], log) -> tuple[
 
 # ----------------------------------------------------------------------------- steps
 def _calibration(out: Path, sc: DemoScale, log) -> dict:
-    from scenes.calibrate import run_calibration
+    from scenes.calibrate import CalibrationSettings, run_calibration
 
-    s = run_calibration(
-        out / "calibration",
+    settings = CalibrationSettings(
+        out_dir=out / "calibration",
         scale=sc.calibration,
         lights=sc.calibration_lights,
         extras=sc.calibration_extras,
-        progress=log,
     )
+    s = run_calibration(settings, progress=log)
     return {
         "calibration_path": str(s.calibration_path),
         "report_path": str(s.report_path),
         "figures": {k: str(v) for k, v in s.figures.items()},
         "parameters": {k: [float(x) for x in v] for k, v in s.parameters.items()},
-        "validation": s.validation,
-        "trajectory": s.trajectory,
-        "gradients": s.gradients,
+        "validation": s.validation.metrics,
+        "trajectory": s.trajectory.metrics if s.trajectory else {},
+        "gradients": s.gradients.metrics if s.gradients else {},
         "renders": s.renders,
         "seconds": s.seconds,
     }

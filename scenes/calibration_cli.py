@@ -58,7 +58,7 @@ def _run(args: argparse.Namespace) -> int:
     from optics.geometry import SensorGeometry
     from optics.masks import FIXED_GABOR, MaskParams
 
-    from .calibrate import run_calibration
+    from .calibrate import CalibrationSettings, run_calibration
 
     lights = tuple(s.strip() for s in args.lights.split(",") if s.strip())
     params = MaskParams.load(args.mask_params) if args.mask_params else FIXED_GABOR
@@ -68,9 +68,9 @@ def _run(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    s = run_calibration(
-        args.out,
-        args.scale,
+    settings = CalibrationSettings(
+        out_dir=args.out,
+        scale=args.scale,
         cache_dir=args.cache,
         lights=lights,
         seed=args.seed,
@@ -81,13 +81,13 @@ def _run(args: argparse.Namespace) -> int:
         fit_exponent=not args.fix_exponent,
         fit_blur=not args.fix_blur,
         extras=not args.no_extras,
-        progress=say,
     )
+    s = run_calibration(settings, progress=say)
     n, b = s.parameters["directional_exponent"], s.parameters["blur_scale"]
     print(
         f"directional exponent n = {n[0]:.4f} +- {n[1]:.4f}; blur scale = {b[0]:.4f} +- {b[1]:.4f}"
     )
-    for lt, d in s.validation.items():
+    for lt, d in s.validation.metrics.items():
         print(
             f"{lt}: detector rel. RMS before {100 * d['before']['rel_rms_detectors']:.2f} %, "
             f"after (optics) {100 * d['after_optics']['rel_rms_detectors']:.2f} %, "

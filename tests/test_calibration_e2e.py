@@ -3,6 +3,8 @@ calibration.toml and report.md; a second run with other fit settings renders not
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from optics.calibration import apply_calibration, load_calibration
@@ -16,10 +18,13 @@ def variant():
 
 
 def test_tiny_calibration_end_to_end(tmp_path):
-    from scenes.calibrate import run_calibration
+    from scenes.calibrate import CalibrationSettings, run_calibration
 
     cache = tmp_path / "cache"
-    s = run_calibration(tmp_path / "a", "tiny", cache_dir=cache, lights=("ambient", "led"))
+    settings = CalibrationSettings(
+        tmp_path / "a", "tiny", cache_dir=cache, lights=("ambient", "led")
+    )
+    s = run_calibration(settings)
     assert s.renders["rendered"] > 0
     # the fit on default renders (ideal cosine photodiodes, nominal side) recovers nominal
     n, nse = s.parameters["directional_exponent"]
@@ -29,23 +34,24 @@ def test_tiny_calibration_end_to_end(tmp_path):
     assert abs(s.parameters["light_level_ambient"][0] - 1) < 0.03
     assert 0.7 < s.parameters["crosstalk_scale_led"][0] < 1.3  # LED near field: see report
     # and a non-default angular exponent rendered by scenes
-    assert abs(s.recovery["angular_exponent"]["exponent"][0] - 2.0) < 0.2
+    assert abs(s.recovery.results["angular_exponent"]["exponent"][0] - 2.0) < 0.2
     # validation on other textures and poses: the simulator's idealisation within 3 %
-    amb = s.validation["ambient"]
+    amb = s.validation.metrics["ambient"]
     assert amb["after_full"]["rel_rms_detectors"] < 0.03
     assert amb["after_optics"]["rel_rms_detectors"] < 0.03
     assert amb["after_full"]["corr_detectors"] > 0.99
-    led = s.validation["led"]
+    led = s.validation.metrics["led"]
     assert led["after_full"]["rel_rms_detectors"] < 0.1
     assert led["after_full"]["rel_rms_detectors"] < led["before"]["rel_rms_detectors"]
     assert max(led["crosstalk_fraction"]) > 0.05  # the shielded, unbaffled rig has crosstalk
-    t = s.trajectory
+    t = s.trajectory.metrics
     assert t["full"]["frequency_rel_error"] < 0.05
-    g = s.gradients["after_full"]
+    g = s.gradients.metrics["after_full"]
     assert g["sigma"] > 0.95 and g["alpha"] > 0.95
-    assert s.terrain["rows"][0]["kind"] == "planar"
+    assert s.terrain.rows[0]["kind"] == "planar"
     # outputs
     cal = load_calibration(s.calibration_path)
+    assert cal == s.calibration  # the file is the result's calibration
     assert cal.directional_exponent == pytest.approx(n)
     _opt, el, ill = apply_calibration(cal, "led")
     assert el.gain_v > 0 and not ill.uniform
@@ -55,14 +61,28 @@ def test_tiny_calibration_end_to_end(tmp_path):
         assert p.exists() and p.stat().st_size > 1000
     # other fit settings, same renders: nothing rendered again
     s2 = run_calibration(
-        tmp_path / "b",
-        "tiny",
-        cache_dir=cache,
-        lights=("ambient", "led"),
-        fit_exponent=False,
-        crosstalk_term=False,
-        extras=False,
+        replace(
+            settings,
+            out_dir=tmp_path / "b",
+            fit_exponent=False,
+            crosstalk_term=False,
+            extras=False,
+        )
     )
     assert s2.renders["rendered"] == 0 and s2.renders["cached"] > 0
     assert s2.parameters["directional_exponent"][0] == 1.0
     assert "crosstalk_scale_led" not in s2.parameters
+    assert s2.trajectory is None and "Moving trajectory" not in s2.report_path.read_text()
+
+
+def test_calibration_settings_name_bad_values(tmp_path):
+    from scenes.calibrate import CalibrationSettings
+
+    with pytest.raises(ValueError, match="scale must be one of .* got 'huge'"):
+        CalibrationSettings(tmp_path, "huge")
+    with pytest.raises(ValueError, match="unknown light 'sun'"):
+        CalibrationSettings(tmp_path, lights=("led", "sun"))
+    with pytest.raises(ValueError, match="distinct"):
+        CalibrationSettings(tmp_path, lights=("led", "led"))
+    with pytest.raises(ValueError, match="seed must be an integer >= 0, got -1"):
+        CalibrationSettings(tmp_path, seed=-1)

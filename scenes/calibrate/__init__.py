@@ -1,11 +1,11 @@
 """Calibration of the analytic simulator (optics) against rendered irradiance (scenes).
 
-``run_calibration(out_dir, scale=...)`` renders a calibration set (cached by content), fits
-the simulator's free parameters on response kernels, validates on separate textures and
-poses, and writes ``calibration.toml`` (read by :mod:`optics.calibration`) and ``report.md``.
+``run_calibration(CalibrationSettings(out_dir, scale=...))`` renders a calibration set (cached
+by content), fits the simulator's free parameters on response kernels, validates on separate
+textures and poses (study functions with frozen results), and writes ``calibration.toml`` (read by :mod:`optics.calibration`) and ``report.md``.
 See docs/calibration.md.
 """
 
-from .pipeline import SCALES, CalibrationSummary, run_calibration
+from .pipeline import SCALES, CalibrationResult, CalibrationSettings, run_calibration
 
-__all__ = ["SCALES", "CalibrationSummary", "run_calibration"]
+__all__ = ["SCALES", "CalibrationResult", "CalibrationSettings", "run_calibration"]

@@ -51,7 +51,7 @@ class KernelObs:
     field: np.ndarray
 
 
-@dataclass
+@dataclass(frozen=True)
 class FitResult:
     """Fitted parameters (value, standard error) and kernel-fit diagnostics."""
 
@@ -255,7 +255,7 @@ def _covariance(jac: np.ndarray, res: np.ndarray, corr: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------ optics model
-@dataclass
+@dataclass(frozen=True)
 class OpticsLightFit:
     """Fitted optics Illumination and its reference irradiance for one light."""
 

@@ -1,4 +1,10 @@
-"""``run_calibration``: render, fit, validate, write ``calibration.toml`` and ``report.md``."""
+"""``run_calibration``: render, fit, validate, write ``calibration.toml`` and ``report.md``.
+
+The calibration is a chain of study functions, each taking explicit inputs and returning a
+frozen result (:class:`DetectorFit`, optics' :class:`~scenes.calibrate.fit.OpticsLightFit`
+per light, :class:`Validation`, the extra studies), composed by :func:`run_calibration`
+into one :class:`CalibrationResult`, which is all the report reads.
+"""
 
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ from optics.textures import builtin_texture
 from optics.trajectory import straight_run
 
 from ..config import Led, Terrain
-from .fit import KernelFitter, KernelObs, fit_optics_light
+from .fit import FitResult, KernelFitter, KernelObs, OpticsLightFit, fit_optics_light
 from .model import (
     WeightModel,
     daylight_optics,
@@ -112,35 +118,6 @@ DAYLIGHT_SPP_FACTOR = 4  # daylight under the shield is the noisy case
 FIT_TEXTURE = ("fractal", 0, 2e-3)  # kernels do not depend on albedo values: only the grid
 VAL_PIXEL_M = 0.5e-3
 TRAJ_PIXEL_M = 1e-3
-
-
-@dataclass(frozen=True)
-class CalibrationSummary:
-    """What :func:`run_calibration` produced (all metrics are plain floats).
-
-    Attributes:
-        out_dir, calibration_path, report_path: outputs. figures: name -> PNG path.
-        parameters: name -> (value, standard error).
-        validation: light -> {"before" | "after_optics" | "after_full": metrics dict}.
-        trajectory, gradients, recovery, terrain, kernels: further results.
-        renders: {"rendered": n, "cached": n, "render_seconds": s}. seconds: wall time.
-    """
-
-    out_dir: Path
-    calibration_path: Path
-    report_path: Path
-    figures: dict
-    parameters: dict
-    validation: dict
-    trajectory: dict
-    gradients: dict
-    recovery: dict
-    terrain: dict
-    kernels: dict
-    renders: dict
-    seconds: float
-    scale: str
-    lights: tuple = field(default=LIGHTS)
 
 
 # ------------------------------------------------------------------ helpers
@@ -275,538 +252,689 @@ def _cos(a, b) -> float:
     return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))
 
 
-# ----------------------------------------------------------------- the run
-class _Run:
-    def __init__(
-        self,
-        out_dir,
-        scale,
-        cache_dir,
-        lights,
-        seed,
-        variant,
-        mask_params,
-        geometry,
-        crosstalk_term,
-        fit_exponent,
-        fit_blur,
-        progress,
-    ):
-        self.out = Path(out_dir)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.spec = SCALE_SPECS[scale]
-        self.scale = scale
-        self.geometry = geometry
-        self.mask_params = mask_params
-        self.lights = tuple(lights)
-        self.seed = seed
-        self.cache = RenderCache(Path(cache_dir) if cache_dir else self.out / "render_cache")
-        self.renderer = Renderer(geometry, mask_params, self.cache, variant)
-        self.variant = variant
-        self.crosstalk_term = crosstalk_term
-        self.fit_exponent, self.fit_blur = fit_exponent, fit_blur
-        self.say = progress or (lambda s: None)
-        self.rng = np.random.default_rng(seed)
-        self.h_nom = geometry.h_nom_m
-        self.mask = Mask(mask_params, learnable=False)
+# ----------------------------------------------------------- settings and context
+@dataclass(frozen=True)
+class CalibrationSettings:
+    """What one calibration run does.
 
-    def wm(self, cfg, mask=None) -> WeightModel:
+    Attributes:
+        out_dir: everything is written under it: ``calibration.toml``, ``report.md``,
+            ``figures/*.png``, ``render_cache/`` (unless ``cache_dir``).
+        scale: one of :data:`SCALES`: ``tiny`` (tests, demo: about a minute or two on 2
+            cores), ``small``, ``full``.
+        cache_dir: content-addressed render cache (None: ``out_dir/render_cache``); a rerun
+            with other fit settings renders nothing.
+        lights: which of ``ambient`` (idealised), ``led``, ``daylight`` to fit and validate
+            (non-empty, no repeats).
+        seed: seed of every pose draw and render, integer >= 0.
+        variant: Mitsuba variant (None: the default of :mod:`scenes.variant`).
+        mask_params, geometry: the sensor rendered and fitted.
+        crosstalk_term, fit_exponent, fit_blur: fit settings (no effect on the renders).
+        extras: also the trajectory, gradients, recovery and terrain/tilt studies.
+    """
+
+    out_dir: Path
+    scale: str = "small"
+    cache_dir: Path | None = None
+    lights: tuple = LIGHTS
+    seed: int = 0
+    variant: str | None = None
+    mask_params: MaskParams = FIXED_GABOR
+    geometry: SensorGeometry = field(default_factory=SensorGeometry)
+    crosstalk_term: bool = True
+    fit_exponent: bool = True
+    fit_blur: bool = True
+    extras: bool = True
+
+    def __post_init__(self):
+        if self.scale not in SCALES:
+            raise ValueError(f"scale must be one of {SCALES}, got {self.scale!r}")
+        lights = tuple(self.lights)
+        for lt in lights:
+            if lt not in LIGHTS:
+                raise ValueError(f"unknown light {lt!r}; choose from {LIGHTS}")
+        if not lights or len(set(lights)) != len(lights):
+            raise ValueError(f"lights must be distinct names from {LIGHTS}, got {lights!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "lights", lights)
+        object.__setattr__(self, "out_dir", Path(self.out_dir))
+        if self.cache_dir is not None:
+            object.__setattr__(self, "cache_dir", Path(self.cache_dir))
+
+    @property
+    def spec(self) -> ScaleSpec:
+        return SCALE_SPECS[self.scale]
+
+    @property
+    def study_light(self) -> str:
+        """The light of the trajectory, gradient and terrain studies: the LED if fitted."""
+        return "led" if "led" in self.lights else self.lights[0]
+
+
+@dataclass(frozen=True)
+class Rig:
+    """What every study renders and simulates: the settings, the mask and the renderer.
+
+    The renderer's cache counts what was rendered; nothing else in it changes.
+    """
+
+    settings: CalibrationSettings
+    mask: Mask
+    cache: RenderCache
+    renderer: Renderer
+
+    @classmethod
+    def build(cls, settings: CalibrationSettings) -> Rig:
+        s = settings
+        cache = RenderCache(s.cache_dir or s.out_dir / "render_cache")
+        renderer = Renderer(s.geometry, s.mask_params, cache, s.variant)
+        return cls(s, Mask(s.mask_params, learnable=False), cache, renderer)
+
+    @property
+    def geometry(self) -> SensorGeometry:
+        return self.settings.geometry
+
+    def weight_model(self, cfg, mask: Mask | None = None) -> WeightModel:
         return WeightModel(self.geometry, mask or self.mask, cfg.housing)
-
-    # ---------------------------------------------------------- kernels
-    def kernel_obs(self, light, poses, spp, cfg=None, renderer=None) -> list[KernelObs]:
-        cfg = cfg or light_config(light)
-        renderer = renderer or self.renderer
-        name, s, ps = FIT_TEXTURE
-        tex = builtin_texture(name, s, ps)
-        obs = []
-        for i, pose in enumerate(poses):
-            radius = window_radius(self.geometry, cfg.housing, pose[3])
-            win = texel_window(tex.shape, ps, pose, self.geometry, radius)
-            ks = [
-                renderer.kernel(cfg, tex, pose, k, spp, self.seed + 1000 * i + k, win)["K"]
-                for k in range(4)
-            ]
-            fld = _field_full(light, cfg, self.geometry, win.gx, win.gy, pose[3])
-            obs.append(KernelObs(light, pose, win, np.stack(ks).astype(np.float64), fld))
-        return obs
-
-    def fit(self):
-        spec = self.spec
-        self.fit_poses = {}
-        obs = []
-        for li, lt in enumerate(self.lights):
-            rng = np.random.default_rng(self.seed + 17 * li)
-            poses = _poses(rng, spec.fit_heights, self.h_nom)
-            self.fit_poses[lt] = poses
-            spp = spec.kernel_spp * (DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1)
-            self.say(f"kernels: {lt}, {len(poses)} poses x 4 detectors at {spp} spp")
-            obs += self.kernel_obs(lt, poses, spp)
-        models = {lt: self.wm(light_config(lt)) for lt in self.lights}
-        self.fitter = KernelFitter(self.geometry, models, obs)
-        if "ambient" in self.lights and (self.fit_exponent or self.fit_blur):
-            # the detector's parameters where the light is known exactly (the idealisation),
-            # then each light's level and crosstalk with them fixed
-            self.say("fitting the detector (n, blur) on the ambient kernels")
-            amb = [o for o in obs if o.light == "ambient"]
-            det = KernelFitter(self.geometry, {"ambient": models["ambient"]}, amb).fit(
-                fit_exponent=self.fit_exponent, fit_blur=self.fit_blur, crosstalk=False
-            )
-            self.say("fitting each light's level and crosstalk on its kernels")
-            self.full = self.fitter.fit(
-                fit_exponent=False,
-                fit_blur=False,
-                crosstalk=self.crosstalk_term,
-                x0=(det.exponent[0], det.blur_scale[0]),
-            )
-            self.full.exponent, self.full.blur_scale = det.exponent, det.blur_scale
-            self.full.fixed = det.fixed
-        else:
-            self.say("fitting the full model (detector + crosstalk + illumination) on kernels")
-            self.full = self.fitter.fit(
-                fit_exponent=self.fit_exponent,
-                fit_blur=self.fit_blur,
-                crosstalk=self.crosstalk_term,
-            )
-        # before: nominal parameters, kernel metrics
-        b0 = self.fitter.bases(1.0, 1.0)
-        lin0 = {lt: (1.0, 0.0) for lt in self.fitter.lights}
-        self.kernel_before = self.fitter.kernel_metrics(b0, lin0)[0]
-        n, b = self.full.exponent[0], self.full.blur_scale[0]
-        self.optics_fits = {}
-        for lt in self.lights:
-            ill0, e0 = _nominal_optics(lt, self.geometry, idealised=False)
-            xt = self.full.crosstalk.get(lt, (0.0, 0.0))[0]
-            self.say(f"fitting optics' illumination for {lt}")
-            self.optics_fits[lt] = fit_optics_light(self.fitter, lt, n, b, ill0, e0, xt)
-
-    def calibration(self) -> Calibration:
-        n, b = self.full.exponent, self.full.blur_scale
-        a = self.geometry.photodiode_side_m
-        lights = {}
-        for lt, of in self.optics_fits.items():
-            lights[lt] = LightCalibration(
-                reference_irradiance_w_m2=of.e_ref,
-                illumination=of.illumination,
-                crosstalk=of.crosstalk,
-                stderr=of.stderr,
-            )
-        xt = [v for v in self.full.crosstalk.values()]
-        if xt:
-            w = np.array([1 / max(s, 1e-9) ** 2 for _, s in xt])
-            xs = float(np.sum(w * np.array([v for v, _ in xt])) / w.sum())
-            xse = float(1 / math.sqrt(w.sum()))
-        else:
-            xs, xse = None, None
-        frac = self.crosstalk_fraction
-        stderr = {"directional_exponent": n[1], "photodiode_side_m": b[1] * a}
-        if xse is not None:
-            stderr["crosstalk_scale"] = xse
-        metrics = {}
-        for lt, d in self.validation.items():
-            metrics[f"rel_rms_detectors_before_{lt}"] = d["before"]["rel_rms_detectors"]
-            metrics[f"rel_rms_detectors_after_optics_{lt}"] = d["after_optics"]["rel_rms_detectors"]
-            metrics[f"rel_rms_detectors_after_full_{lt}"] = d["after_full"]["rel_rms_detectors"]
-        return Calibration(
-            directional_exponent=n[0],
-            photodiode_side_m=b[0] * a,
-            lights=lights,
-            h_nom_m=self.h_nom,
-            crosstalk_scale=xs,
-            crosstalk_fraction=frac,
-            shield_half_side_m=self.shield.shield_half_side_m,
-            shield_depth_m=self.shield.shield_depth_m,
-            stderr=stderr,
-            metrics=metrics,
-            source=f"mvio calibrate --scale {self.scale} (seed {self.seed})",
-        )
-
-    # ------------------------------------------------------- predictions
-    def predict_optics(self, poses, tex, light, calibrated: bool, mask=None):
-        """(N, 4) irradiance W/m^2 from optics.simulate (before: nominal; after: fitted)."""
-        mask = mask or self.mask
-        if calibrated:
-            n, b = self.full.exponent[0], self.full.blur_scale[0]
-            geom = self.geometry.replace(photodiode_side_m=b * self.geometry.photodiode_side_m)
-            of = self.optics_fits[light]
-            ill, e_ref = of.illumination, of.e_ref
-            opt = replace(self.shield, directional_exponent=n, crosstalk=of.crosstalk)
-        else:
-            n, geom = 1.0, self.geometry
-            ill, e_ref = _nominal_optics(light, self.geometry, idealised=True)
-            opt = OpticsSettings()
-        el = Electronics(gain_v=e_ref / math.pi, enabled=False)
-        p = np.array([[0.0, *q] for q in poses])
-        r = simulate(
-            p,
-            tex,
-            mask,
-            geom,
-            optics=opt,
-            electronics=el,
-            illumination=ill,
-        )
-        return r.detectors_v[0]
 
     @property
     def shield(self) -> OpticsSettings:
         """The shield of the lights with crosstalk (the default housing) as optics settings."""
         return shield_optics(self.geometry, light_config("led").housing)
 
-    def predict_full(self, pose, tex, light, cfg=None, mask=None, grad=False):
-        cfg = cfg or light_config(light)
-        wm = self.wm(cfg, mask)
-        radius = window_radius(self.geometry, cfg.housing, pose[3])
-        win = texel_window(
-            tex.shape, tex.pixel_size_m, pose, self.geometry, radius, periodic_sums=True
+
+def _say(progress):
+    return progress or (lambda s: None)
+
+
+def kernel_observations(
+    rig: Rig, light: str, poses, spp: int, cfg=None, renderer: Renderer | None = None
+) -> list[KernelObs]:
+    """Rendered kernels dE_k/d albedo of the four detectors at ``poses`` (the fit texture)."""
+    cfg = cfg or light_config(light)
+    renderer = renderer or rig.renderer
+    name, s, ps = FIT_TEXTURE
+    tex = builtin_texture(name, s, ps)
+    seed = rig.settings.seed
+    obs = []
+    for i, pose in enumerate(poses):
+        radius = window_radius(rig.geometry, cfg.housing, pose[3])
+        win = texel_window(tex.shape, ps, pose, rig.geometry, radius)
+        ks = [
+            renderer.kernel(cfg, tex, pose, k, spp, seed + 1000 * i + k, win)["K"] for k in range(4)
+        ]
+        fld = _field_full(light, cfg, rig.geometry, win.gx, win.gy, pose[3])
+        obs.append(KernelObs(light, pose, win, np.stack(ks).astype(np.float64), fld))
+    return obs
+
+
+# ------------------------------------------------------------------ studies
+@dataclass(frozen=True)
+class DetectorFit:
+    """The full (weight-map) model fitted on rendered kernels.
+
+    Attributes:
+        fitter: the kernel observations and their models (all lights).
+        fit: fitted detector exponent n, blur scale, light levels, crosstalk factors.
+        kernel_before: light -> relative RMS of the kernels with nominal parameters.
+        poses: light -> the fit poses (x, y, yaw, h).
+        crosstalk_term: whether the crosstalk term was fitted (and is predicted).
+    """
+
+    fitter: KernelFitter
+    fit: FitResult
+    kernel_before: dict
+    poses: dict
+    crosstalk_term: bool
+
+
+def fit_detector(rig: Rig, progress=None) -> DetectorFit:
+    """Render the fit kernels of every light and fit the full model: the detector's (n, b)
+    on the ambient kernels where the light is known exactly (when ambient is fitted), then
+    each light's level and crosstalk with them fixed; else everything together."""
+    s, spec, say = rig.settings, rig.settings.spec, _say(progress)
+    fit_poses, obs = {}, []
+    for li, lt in enumerate(s.lights):
+        rng = np.random.default_rng(s.seed + 17 * li)
+        poses = _poses(rng, spec.fit_heights, s.geometry.h_nom_m)
+        fit_poses[lt] = poses
+        spp = spec.kernel_spp * (DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1)
+        say(f"kernels: {lt}, {len(poses)} poses x 4 detectors at {spp} spp")
+        obs += kernel_observations(rig, lt, poses, spp)
+    models = {lt: rig.weight_model(light_config(lt)) for lt in s.lights}
+    fitter = KernelFitter(rig.geometry, models, obs)
+    if "ambient" in s.lights and (s.fit_exponent or s.fit_blur):
+        say("fitting the detector (n, blur) on the ambient kernels")
+        amb = [o for o in obs if o.light == "ambient"]
+        det = KernelFitter(rig.geometry, {"ambient": models["ambient"]}, amb).fit(
+            fit_exponent=s.fit_exponent, fit_blur=s.fit_blur, crosstalk=False
         )
-        ctx = torch.enable_grad() if grad else torch.no_grad()
-        with ctx:
-            own, xt = wm.weights(
-                win.gx,
-                win.gy,
-                pose[3],
-                exponent=self.full.exponent[0],
-                blur_scale=self.full.blur_scale[0],
-                texel_area_m2=tex.pixel_size_m**2,
-                crosstalk=self.crosstalk_term,
-            )
-            fld = torch.as_tensor(_field_full(light, cfg, self.geometry, win.gx, win.gy, pose[3]))
-            g = self.full.gamma[light][0]
-            d = g * self.full.crosstalk.get(light, (0.0, 0.0))[0]
-            alb = torch.as_tensor(win.take(tex.image.astype(np.float64)))
-            return (tent(fld * (g * own + d * xt)) * alb).sum((-1, -2)) / math.pi
+        say("fitting each light's level and crosstalk on its kernels")
+        full = fitter.fit(
+            fit_exponent=False,
+            fit_blur=False,
+            crosstalk=s.crosstalk_term,
+            x0=(det.exponent[0], det.blur_scale[0]),
+        )
+        full = replace(full, exponent=det.exponent, blur_scale=det.blur_scale, fixed=det.fixed)
+    else:
+        say("fitting the full model (detector + crosstalk + illumination) on kernels")
+        full = fitter.fit(
+            fit_exponent=s.fit_exponent, fit_blur=s.fit_blur, crosstalk=s.crosstalk_term
+        )
+    lin0 = {lt: (1.0, 0.0) for lt in fitter.lights}
+    before = fitter.kernel_metrics(fitter.bases(1.0, 1.0), lin0)[0]
+    return DetectorFit(fitter, full, before, fit_poses, s.crosstalk_term)
 
-    # -------------------------------------------------------- validation
-    def validate(self):
-        spec = self.spec
-        self.validation, self.val_records = {}, {}
-        fr = []
-        for li, lt in enumerate(self.lights):
-            cfg = light_config(lt)
-            rng = np.random.default_rng(self.seed + 1000 + li)
-            spp = spec.signal_spp * (DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1)
-            rec = {k: [] for k in ("ren", "se", "before", "optics", "full", "h", "yaw", "xt")}
-            self.say(f"validation signals: {lt}, {len(spec.val_textures)} textures at {spp} spp")
-            for ti, tname in enumerate(spec.val_textures):
-                tex = builtin_texture(tname, pixel_size_m=VAL_PIXEL_M)
-                hs = rng.uniform(0.75, 1.25, spec.val_poses_per_texture)
-                poses = _poses(rng, hs, self.h_nom, yaw0=False)
-                for i, pose in enumerate(poses):
-                    m = self.renderer.measure(cfg, tex, pose, spp, self.seed + 7 + 100 * ti + i)
-                    rec["ren"].append(m["irradiance"])
-                    rec["se"].append(m["stderr"])
-                    bf = m["by_film"]
-                    rec["xt"].append(1 - np.diag(bf[:, :4]) / np.maximum(bf.sum(1), 1e-30))
-                    rec["full"].append(self.predict_full(pose, tex, lt).numpy())
-                    rec["h"].append(pose[3])
-                    rec["yaw"].append(pose[2])
-                with torch.no_grad():
-                    rec["before"] += list(self.predict_optics(poses, tex, lt, False).numpy())
-                    rec["optics"] += list(self.predict_optics(poses, tex, lt, True).numpy())
-            rec = {k: np.array(v) for k, v in rec.items()}
-            self.val_records[lt] = rec
-            if cfg.housing.baffles is False and cfg.housing.shield:
-                fr.append(rec["xt"].mean(0))
-            self.validation[lt] = {
-                "before": signal_metrics(rec["ren"], rec["before"], rec["se"]),
-                "after_optics": signal_metrics(rec["ren"], rec["optics"], rec["se"]),
-                "after_full": signal_metrics(rec["ren"], rec["full"], rec["se"]),
-                "crosstalk_fraction": rec["xt"].mean(0).tolist(),
-            }
-        self.crosstalk_fraction = tuple(np.mean(fr, 0).tolist()) if fr else None
 
-    def trajectory(self):
-        spec = self.spec
-        lt = "led" if "led" in self.lights else self.lights[0]
+def fit_light(rig: Rig, detector: DetectorFit, light: str, progress=None) -> OpticsLightFit:
+    """optics' Illumination and E_ref for one light, fitted on its kernels with the detector
+    (n, b) and the light's crosstalk weight from the full model fixed."""
+    f = detector.fit
+    ill0, e0 = _nominal_optics(light, rig.geometry, idealised=False)
+    xt = f.crosstalk.get(light, (0.0, 0.0))[0]
+    _say(progress)(f"fitting optics' illumination for {light}")
+    return fit_optics_light(detector.fitter, light, f.exponent[0], f.blur_scale[0], ill0, e0, xt)
+
+
+def predict_optics(
+    rig: Rig,
+    poses,
+    tex,
+    light: str,
+    calibrated: tuple[DetectorFit, OpticsLightFit] | None,
+    mask: Mask | None = None,
+) -> torch.Tensor:
+    """(N, 4) irradiance, W/m^2, from optics.simulate: ``calibrated`` None gives the
+    idealised simulator (before), else the fitted detector and light (after)."""
+    mask = mask or rig.mask
+    if calibrated is not None:
+        detector, of = calibrated
+        n, b = detector.fit.exponent[0], detector.fit.blur_scale[0]
+        geom = rig.geometry.replace(photodiode_side_m=b * rig.geometry.photodiode_side_m)
+        ill, e_ref = of.illumination, of.e_ref
+        opt = replace(rig.shield, directional_exponent=n, crosstalk=of.crosstalk)
+    else:
+        geom = rig.geometry
+        ill, e_ref = _nominal_optics(light, rig.geometry, idealised=True)
+        opt = OpticsSettings()
+    el = Electronics(gain_v=e_ref / math.pi, enabled=False)
+    p = np.array([[0.0, *q] for q in poses])
+    r = simulate(p, tex, mask, geom, optics=opt, electronics=el, illumination=ill)
+    return r.detectors_v[0]
+
+
+def predict_full(
+    rig: Rig, detector: DetectorFit, pose, tex, light: str, cfg=None, mask=None, grad=False
+) -> torch.Tensor:
+    """(4,) irradiance, W/m^2, of the fitted full model (weight maps on the texel grid)."""
+    cfg = cfg or light_config(light)
+    f = detector.fit
+    wm = rig.weight_model(cfg, mask)
+    radius = window_radius(rig.geometry, cfg.housing, pose[3])
+    win = texel_window(tex.shape, tex.pixel_size_m, pose, rig.geometry, radius, periodic_sums=True)
+    ctx = torch.enable_grad() if grad else torch.no_grad()
+    with ctx:
+        own, xt = wm.weights(
+            win.gx,
+            win.gy,
+            pose[3],
+            exponent=f.exponent[0],
+            blur_scale=f.blur_scale[0],
+            texel_area_m2=tex.pixel_size_m**2,
+            crosstalk=detector.crosstalk_term,
+        )
+        fld = torch.as_tensor(_field_full(light, cfg, rig.geometry, win.gx, win.gy, pose[3]))
+        g = f.gamma[light][0]
+        d = g * f.crosstalk.get(light, (0.0, 0.0))[0]
+        alb = torch.as_tensor(win.take(tex.image.astype(np.float64)))
+        return (tent(fld * (g * own + d * xt)) * alb).sum((-1, -2)) / math.pi
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Rendered against simulated signals on textures and poses not in the fit.
+
+    Attributes:
+        metrics: light -> {"before" | "after_optics" | "after_full": signal metrics,
+            "crosstalk_fraction": rendered share of each detector's light via neighbours}.
+        records: light -> arrays ``ren``, ``se`` (rendered irradiance and its stderr),
+            ``before``, ``optics``, ``full`` (N, 4) W/m^2; ``h``, ``yaw``, ``xt`` per pose.
+        crosstalk_fraction: mean rendered crosstalk share of the shielded, unbaffled lights
+            (4,), or None.
+    """
+
+    metrics: dict
+    records: dict
+    crosstalk_fraction: tuple | None
+
+
+def validate(rig: Rig, detector: DetectorFit, light_fits: dict, progress=None) -> Validation:
+    """Render validation signals per light and compare the idealised simulator, the
+    calibrated simulator and the full model with them."""
+    s, spec, say = rig.settings, rig.settings.spec, _say(progress)
+    metrics, records, fr = {}, {}, []
+    for li, lt in enumerate(s.lights):
         cfg = light_config(lt)
-        tex = builtin_texture("pebbles-1", pixel_size_m=TRAJ_PIXEL_M)
-        rate = 250.0
-        traj = straight_run(0.3, spec.traj_steps / rate, rate, self.h_nom, 0.4, 0.01, -0.02)
-        self.say(f"trajectory: {lt}, {len(traj)} steps at {spec.traj_spp} spp")
-        ts = self.renderer.trajectory(cfg, tex, traj, spec.traj_spp, self.seed + 5)
-        poses = [tuple(p[1:]) for p in traj.poses]
-        with torch.no_grad():
-            before = self.predict_optics(poses, tex, lt, False).numpy()
-            optics = self.predict_optics(poses, tex, lt, True).numpy()
-            full = np.stack([self.predict_full(p, tex, lt).numpy() for p in poses])
-        self.traj = {
-            "t": ts["t"],
-            "ren": ts["irradiance"],
-            "before": before,
-            "optics": optics,
-            "full": full,
-            "light": lt,
+        rng = np.random.default_rng(s.seed + 1000 + li)
+        spp = spec.signal_spp * (DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1)
+        rec = {k: [] for k in ("ren", "se", "before", "optics", "full", "h", "yaw", "xt")}
+        say(f"validation signals: {lt}, {len(spec.val_textures)} textures at {spp} spp")
+        for ti, tname in enumerate(spec.val_textures):
+            tex = builtin_texture(tname, pixel_size_m=VAL_PIXEL_M)
+            hs = rng.uniform(0.75, 1.25, spec.val_poses_per_texture)
+            poses = _poses(rng, hs, s.geometry.h_nom_m, yaw0=False)
+            for i, pose in enumerate(poses):
+                m = rig.renderer.measure(cfg, tex, pose, spp, s.seed + 7 + 100 * ti + i)
+                rec["ren"].append(m["irradiance"])
+                rec["se"].append(m["stderr"])
+                bf = m["by_film"]
+                rec["xt"].append(1 - np.diag(bf[:, :4]) / np.maximum(bf.sum(1), 1e-30))
+                rec["full"].append(predict_full(rig, detector, pose, tex, lt).numpy())
+                rec["h"].append(pose[3])
+                rec["yaw"].append(pose[2])
+            with torch.no_grad():
+                rec["before"] += list(predict_optics(rig, poses, tex, lt, None).numpy())
+                after = predict_optics(rig, poses, tex, lt, (detector, light_fits[lt]))
+                rec["optics"] += list(after.numpy())
+        rec = {k: np.array(v) for k, v in rec.items()}
+        records[lt] = rec
+        if cfg.housing.baffles is False and cfg.housing.shield:
+            fr.append(rec["xt"].mean(0))
+        metrics[lt] = {
+            "before": signal_metrics(rec["ren"], rec["before"], rec["se"]),
+            "after_optics": signal_metrics(rec["ren"], rec["optics"], rec["se"]),
+            "after_full": signal_metrics(rec["ren"], rec["full"], rec["se"]),
+            "crosstalk_fraction": rec["xt"].mean(0).tolist(),
         }
-        out = {"light": lt, "steps": len(traj), "speed_m_s": 0.3, "h_m": self.h_nom}
-        geo_f = (
-            0.3
-            * self.mask_params.xi0
-            / self.geometry.mask_side_m
-            / self.geometry.magnification(self.h_nom)
+    return Validation(metrics, records, tuple(np.mean(fr, 0).tolist()) if fr else None)
+
+
+@dataclass(frozen=True)
+class TrajectoryStudy:
+    """A rendered straight run against the models.
+
+    Attributes:
+        series: ``t`` (s), ``ren``, ``before``, ``optics``, ``full`` (T, 4) W/m^2, ``light``.
+        metrics: frequencies, phase errors and signal metrics per model (plain numbers).
+    """
+
+    series: dict
+    metrics: dict
+
+
+def study_trajectory(
+    rig: Rig, detector: DetectorFit, light_fits: dict, progress=None
+) -> TrajectoryStudy:
+    """A straight run at 0.3 m/s rendered over pebbles: dominant frequency and cos-sin phase
+    of the rendered and simulated signals, and what the renders' noise alone does to them."""
+    s, spec = rig.settings, rig.settings.spec
+    lt, h_nom = s.study_light, s.geometry.h_nom_m
+    cfg = light_config(lt)
+    tex = builtin_texture("pebbles-1", pixel_size_m=TRAJ_PIXEL_M)
+    rate = 250.0
+    traj = straight_run(0.3, spec.traj_steps / rate, rate, h_nom, 0.4, 0.01, -0.02)
+    _say(progress)(f"trajectory: {lt}, {len(traj)} steps at {spec.traj_spp} spp")
+    ts = rig.renderer.trajectory(cfg, tex, traj, spec.traj_spp, s.seed + 5)
+    poses = [tuple(p[1:]) for p in traj.poses]
+    with torch.no_grad():
+        before = predict_optics(rig, poses, tex, lt, None).numpy()
+        optics = predict_optics(rig, poses, tex, lt, (detector, light_fits[lt])).numpy()
+        full = np.stack([predict_full(rig, detector, p, tex, lt).numpy() for p in poses])
+    series = {
+        "t": ts["t"],
+        "ren": ts["irradiance"],
+        "before": before,
+        "optics": optics,
+        "full": full,
+        "light": lt,
+    }
+    out = {"light": lt, "steps": len(traj), "speed_m_s": 0.3, "h_m": h_nom}
+    geo_f = 0.3 * s.mask_params.xi0 / s.geometry.mask_side_m / s.geometry.magnification(h_nom)
+    out["expected_frequency_hz"] = geo_f
+    for k in ("ren", "before", "optics", "full"):
+        x = series[k]
+        # the mask's passband lies near geo_f: drift below geo_f / 3 is not searched
+        out[k] = dominant_frequency(
+            ts["t"], x[:, 0] - x[:, 1], x[:, 2] - x[:, 3], min_abs_hz=geo_f / 3
         )
-        out["expected_frequency_hz"] = geo_f
-        for k in ("ren", "before", "optics", "full"):
-            x = self.traj[k]
-            # the mask's passband lies near geo_f: drift below geo_f / 3 is not searched
-            out[k] = dominant_frequency(
-                ts["t"], x[:, 0] - x[:, 1], x[:, 2] - x[:, 3], min_abs_hz=geo_f / 3
-            )
-        fr = out["ren"]["frequency_hz"]
-        # what the renders' Monte Carlo noise alone does to the estimate: the full model's
-        # noise-free series plus Gaussian noise of the renders' standard errors, 64 draws
-        rng = np.random.default_rng(self.seed + 9)
-        x = self.traj["full"]
-        draws = []
-        for _ in range(64):
-            xn = x + rng.standard_normal(x.shape) * ts["stderr"]
-            draws.append(
-                dominant_frequency(
-                    ts["t"], xn[:, 0] - xn[:, 1], xn[:, 2] - xn[:, 3], min_abs_hz=geo_f / 3
-                )["frequency_hz"]
-            )
-        out["ren"]["frequency_mc_rel_std"] = float(np.std(draws) / abs(np.mean(draws)))
-        for k in ("before", "optics", "full"):
-            out[k]["frequency_rel_error"] = abs(out[k]["frequency_hz"] / fr - 1)
-            dp = (out[k]["phase_deg"] - out["ren"]["phase_deg"] + 180) % 360 - 180
-            out[k]["phase_error_deg"] = float(dp)
-            out[k].update(signal_metrics(self.traj["ren"], self.traj[k], ts["stderr"]))
-        self.traj_metrics = out
+    fr = out["ren"]["frequency_hz"]
+    # what the renders' Monte Carlo noise alone does to the estimate: the full model's
+    # noise-free series plus Gaussian noise of the renders' standard errors, 64 draws
+    rng = np.random.default_rng(s.seed + 9)
+    x = series["full"]
+    draws = []
+    for _ in range(64):
+        xn = x + rng.standard_normal(x.shape) * ts["stderr"]
+        draws.append(
+            dominant_frequency(
+                ts["t"], xn[:, 0] - xn[:, 1], xn[:, 2] - xn[:, 3], min_abs_hz=geo_f / 3
+            )["frequency_hz"]
+        )
+    out["ren"]["frequency_mc_rel_std"] = float(np.std(draws) / abs(np.mean(draws)))
+    for k in ("before", "optics", "full"):
+        out[k]["frequency_rel_error"] = abs(out[k]["frequency_hz"] / fr - 1)
+        dp = (out[k]["phase_deg"] - out["ren"]["phase_deg"] + 180) % 360 - 180
+        out[k]["phase_error_deg"] = float(dp)
+        out[k].update(signal_metrics(series["ren"], series[k], ts["stderr"]))
+    return TrajectoryStudy(series, out)
 
-    def gradients(self):
-        spec = self.spec
-        lt = "led" if "led" in self.lights else self.lights[0]
-        cfg = light_config(lt)
-        tex = builtin_texture("tiles-2", pixel_size_m=VAL_PIXEL_M)
-        rng = np.random.default_rng(self.seed + 77)
-        poses = _poses(rng, rng.uniform(0.8, 1.2, spec.grad_poses), self.h_nom, yaw0=False)
-        self.say(f"gradients: {lt}, {len(poses)} poses at {spec.grad_spp} x {spec.grad_passes}")
-        ren, se, opt, full = [], [], [], []
-        for i, pose in enumerate(poses):
-            r = self.renderer.gradients(
-                cfg, tex, pose, spec.grad_spp, self.seed + 3 + i, spec.grad_passes
-            )
-            ren.append(np.stack([r[f"grad_{n}"] for n in ("xi0", "sigma", "alpha")]))
-            se.append(np.stack([r[f"grad_stderr_{n}"] for n in ("xi0", "sigma", "alpha")]))
-            mk = Mask(self.mask_params, learnable=True)
-            e = self.predict_optics([pose], tex, lt, True, mask=mk)[0]
-            opt.append(_mask_grads(mk, e))
-            mk = Mask(self.mask_params, learnable=True)
-            e = self.predict_full(pose, tex, lt, mask=mk, grad=True)
-            full.append(_mask_grads(mk, e))
-        ren, opt, full = np.array(ren), np.array(opt), np.array(full)  # (P, 3, 4)
-        out = {"light": lt, "poses": len(poses)}
-        for nm, sim in (("after_optics", opt), ("after_full", full)):
-            d = {p: _cos(ren[:, i], sim[:, i]) for i, p in enumerate(("xi0", "sigma", "alpha"))}
-            scale = np.linalg.norm(ren, axis=(0, 2), keepdims=True)
-            d["all"] = _cos(ren / scale, sim / scale)
-            d["unnormalised"] = _cos(ren, sim)
-            dr = np.stack([ren[..., 0] - ren[..., 1], ren[..., 2] - ren[..., 3]], -1)
-            dsim = np.stack([sim[..., 0] - sim[..., 1], sim[..., 2] - sim[..., 3]], -1)
-            d["diff_xi0"] = _cos(dr[:, 0], dsim[:, 0])
-            d["rel_rms"] = float(np.linalg.norm(sim - ren) / np.linalg.norm(ren))
-            out[nm] = d
-        out["noise_rel"] = float(np.linalg.norm(np.array(se)) / np.linalg.norm(ren))
-        self.grad_metrics = out
 
-    def recovery(self):
-        """Fits on renders with a non-default angular exponent (and photodiode side)."""
-        spec = self.spec
-        res = {}
-        rng = np.random.default_rng(self.seed + 555)
-        heights = (0.8, 1.2, 1.0, 0.9)[: max(1, spec.recovery_poses)]
-        poses = _poses(rng, heights, self.h_nom)
-        cases = [("angular_exponent", 2.0, self.geometry)]
-        if spec.recover_side_scale:
-            g2 = self.geometry.replace(
-                photodiode_side_m=spec.recover_side_scale * self.geometry.photodiode_side_m
+@dataclass(frozen=True)
+class GradientStudy:
+    """Rendered (Dr.Jit) against simulated (autograd) mask-parameter gradients.
+
+    Attributes:
+        metrics: ``light``, ``poses``, ``noise_rel`` and per model (``after_optics``,
+            ``after_full``) cosine similarities and relative RMS (plain numbers).
+    """
+
+    metrics: dict
+
+
+def study_gradients(
+    rig: Rig, detector: DetectorFit, light_fits: dict, progress=None
+) -> GradientStudy:
+    """d(irradiance)/d(xi0, sigma, alpha): renders against both calibrated models."""
+    s, spec = rig.settings, rig.settings.spec
+    lt = s.study_light
+    cfg = light_config(lt)
+    tex = builtin_texture("tiles-2", pixel_size_m=VAL_PIXEL_M)
+    rng = np.random.default_rng(s.seed + 77)
+    poses = _poses(rng, rng.uniform(0.8, 1.2, spec.grad_poses), s.geometry.h_nom_m, yaw0=False)
+    _say(progress)(f"gradients: {lt}, {len(poses)} poses at {spec.grad_spp} x {spec.grad_passes}")
+    ren, se, opt, full = [], [], [], []
+    for i, pose in enumerate(poses):
+        r = rig.renderer.gradients(cfg, tex, pose, spec.grad_spp, s.seed + 3 + i, spec.grad_passes)
+        ren.append(np.stack([r[f"grad_{n}"] for n in ("xi0", "sigma", "alpha")]))
+        se.append(np.stack([r[f"grad_stderr_{n}"] for n in ("xi0", "sigma", "alpha")]))
+        mk = Mask(s.mask_params, learnable=True)
+        e = predict_optics(rig, [pose], tex, lt, (detector, light_fits[lt]), mask=mk)[0]
+        opt.append(_mask_grads(mk, e))
+        mk = Mask(s.mask_params, learnable=True)
+        e = predict_full(rig, detector, pose, tex, lt, mask=mk, grad=True)
+        full.append(_mask_grads(mk, e))
+    ren, opt, full = np.array(ren), np.array(opt), np.array(full)  # (P, 3, 4)
+    out = {"light": lt, "poses": len(poses)}
+    for nm, sim in (("after_optics", opt), ("after_full", full)):
+        d = {p: _cos(ren[:, i], sim[:, i]) for i, p in enumerate(("xi0", "sigma", "alpha"))}
+        scale = np.linalg.norm(ren, axis=(0, 2), keepdims=True)
+        d["all"] = _cos(ren / scale, sim / scale)
+        d["unnormalised"] = _cos(ren, sim)
+        dr = np.stack([ren[..., 0] - ren[..., 1], ren[..., 2] - ren[..., 3]], -1)
+        dsim = np.stack([sim[..., 0] - sim[..., 1], sim[..., 2] - sim[..., 3]], -1)
+        d["diff_xi0"] = _cos(dr[:, 0], dsim[:, 0])
+        d["rel_rms"] = float(np.linalg.norm(sim - ren) / np.linalg.norm(ren))
+        out[nm] = d
+    out["noise_rel"] = float(np.linalg.norm(np.array(se)) / np.linalg.norm(ren))
+    return GradientStudy(out)
+
+
+@dataclass(frozen=True)
+class RecoveryStudy:
+    """Fits on ambient renders made with non-default detector parameters.
+
+    Attributes:
+        results: case (``angular_exponent``, ``photodiode_side_scale``) -> ``true`` value,
+            fitted ``exponent``, ``blur_scale``, ``gamma`` (value, stderr) and
+            ``kernel_rel_rms``.
+    """
+
+    results: dict
+
+
+def study_recovery(rig: Rig, progress=None) -> RecoveryStudy:
+    """Render ambient kernels with a non-default angular exponent (and photodiode side),
+    fit them, and report what the fit recovers."""
+    s, spec = rig.settings, rig.settings.spec
+    res = {}
+    rng = np.random.default_rng(s.seed + 555)
+    heights = (0.8, 1.2, 1.0, 0.9)[: max(1, spec.recovery_poses)]
+    poses = _poses(rng, heights, s.geometry.h_nom_m)
+    cases = [("angular_exponent", 2.0, s.geometry)]
+    if spec.recover_side_scale:
+        g2 = s.geometry.replace(
+            photodiode_side_m=spec.recover_side_scale * s.geometry.photodiode_side_m
+        )
+        cases.append(("photodiode_side_scale", spec.recover_side_scale, g2))
+    for name, true, geom in cases:
+        cfg = light_config("ambient", angular_exponent=true if name == "angular_exponent" else 1.0)
+        rend = (
+            rig.renderer
+            if geom is s.geometry
+            else Renderer(geom, s.mask_params, rig.cache, s.variant)
+        )
+        _say(progress)(f"recovery: {name} = {true}")
+        obs = kernel_observations(rig, "ambient", poses, spec.kernel_spp, cfg=cfg, renderer=rend)
+        f = KernelFitter(rig.geometry, {"ambient": rig.weight_model(cfg)}, obs).fit(crosstalk=False)
+        res[name] = {
+            "true": true,
+            "exponent": f.exponent,
+            "blur_scale": f.blur_scale,
+            "gamma": f.gamma["ambient"],
+            "kernel_rel_rms": f.kernel_rel_rms["ambient"],
+        }
+    return RecoveryStudy(res)
+
+
+@dataclass(frozen=True)
+class TerrainStudy:
+    """The planar, untilted full model against renders of undulating ground and tilt.
+
+    Attributes:
+        rows: per case a dict ``kind`` (planar, amplitude, pitch, roll), ``value`` (m or
+            rad) and the signal metrics; the first row is planar.
+    """
+
+    rows: tuple
+
+
+def study_terrain(rig: Rig, detector: DetectorFit, progress=None) -> TerrainStudy:
+    """A finding, not a target: how far undulation and chassis tilt take the renders from
+    the planar model."""
+    s, spec = rig.settings, rig.settings.spec
+    lt = s.study_light
+    tex = builtin_texture("gravel", pixel_size_m=VAL_PIXEL_M)
+    rng = np.random.default_rng(s.seed + 999)
+    poses = _poses(rng, rng.uniform(0.9, 1.1, spec.terrain_poses), s.geometry.h_nom_m, yaw0=False)
+    ext = (-0.25, 0.25, -0.25, 0.25)
+    cases = [("planar", 0.0, light_config(lt))]
+    for a in spec.terrain_amplitudes_m:
+        terrain = Terrain(
+            kind="undulating", amplitude_m=a, wavelength_m=0.05, seed=s.seed, extent_m=ext
+        )
+        cases.append(("amplitude", a, light_config(lt, terrain=terrain)))
+    for t in spec.tilts_rad:
+        cases.append(("pitch", t, light_config(lt, pitch_rad=t)))
+        cases.append(("roll", t, light_config(lt, roll_rad=t)))
+    _say(progress)(f"terrain and tilt: {len(cases)} cases x {len(poses)} poses")
+    with torch.no_grad():
+        pred = np.stack([predict_full(rig, detector, p, tex, lt).numpy() for p in poses])
+    rows = []
+    for kind, val, cfg in cases:
+        ren = np.stack(
+            [
+                rig.renderer.measure(cfg, tex, p, spec.signal_spp, s.seed + 31 + i)["irradiance"]
+                for i, p in enumerate(poses)
+            ]
+        )
+        rows.append({"kind": kind, "value": val, **signal_metrics(ren, pred)})
+    return TerrainStudy(tuple(rows))
+
+
+def make_calibration(
+    settings: CalibrationSettings,
+    detector: DetectorFit,
+    light_fits: dict,
+    validation: Validation,
+) -> Calibration:
+    """The calibration file's content: the fitted detector, each light's optics fit, the
+    crosstalk weight (inverse-variance mean over lights) and the validation figures."""
+    f = detector.fit
+    n, b = f.exponent, f.blur_scale
+    a = settings.geometry.photodiode_side_m
+    lights = {
+        lt: LightCalibration(
+            reference_irradiance_w_m2=of.e_ref,
+            illumination=of.illumination,
+            crosstalk=of.crosstalk,
+            stderr=of.stderr,
+        )
+        for lt, of in light_fits.items()
+    }
+    xt = list(f.crosstalk.values())
+    if xt:
+        w = np.array([1 / max(s, 1e-9) ** 2 for _, s in xt])
+        xs = float(np.sum(w * np.array([v for v, _ in xt])) / w.sum())
+        xse = float(1 / math.sqrt(w.sum()))
+    else:
+        xs, xse = None, None
+    stderr = {"directional_exponent": n[1], "photodiode_side_m": b[1] * a}
+    if xse is not None:
+        stderr["crosstalk_scale"] = xse
+    metrics = {}
+    for lt, d in validation.metrics.items():
+        metrics[f"rel_rms_detectors_before_{lt}"] = d["before"]["rel_rms_detectors"]
+        metrics[f"rel_rms_detectors_after_optics_{lt}"] = d["after_optics"]["rel_rms_detectors"]
+        metrics[f"rel_rms_detectors_after_full_{lt}"] = d["after_full"]["rel_rms_detectors"]
+    shield = shield_optics(settings.geometry, light_config("led").housing)
+    return Calibration(
+        directional_exponent=n[0],
+        photodiode_side_m=b[0] * a,
+        lights=lights,
+        h_nom_m=settings.geometry.h_nom_m,
+        crosstalk_scale=xs,
+        crosstalk_fraction=validation.crosstalk_fraction,
+        shield_half_side_m=shield.shield_half_side_m,
+        shield_depth_m=shield.shield_depth_m,
+        stderr=stderr,
+        metrics=metrics,
+        source=f"mvio calibrate --scale {settings.scale} (seed {settings.seed})",
+    )
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Everything :func:`run_calibration` produced.
+
+    Attributes:
+        settings: what was run.
+        detector: the full model's fit. light_fits: light -> optics' fitted light.
+        validation: signals on textures and poses not in the fit.
+        trajectory, gradients, recovery, terrain: the extra studies (None without extras).
+        calibration: what ``calibration.toml`` holds; calibration_path: that file.
+        report_path: ``report.md``; figures: name -> PNG path.
+        renders: {"rendered": n, "cached": n, "render_seconds": s}. seconds: wall time.
+    """
+
+    settings: CalibrationSettings
+    detector: DetectorFit
+    light_fits: dict
+    validation: Validation
+    trajectory: TrajectoryStudy | None
+    gradients: GradientStudy | None
+    recovery: RecoveryStudy | None
+    terrain: TerrainStudy | None
+    calibration: Calibration
+    calibration_path: Path
+    renders: dict
+    seconds: float
+    report_path: Path | None = None
+    figures: dict = field(default_factory=dict)
+
+    @property
+    def parameters(self) -> dict:
+        """name -> (value, standard error) of every fitted parameter."""
+        f = self.detector.fit
+        a = self.settings.geometry.photodiode_side_m
+        params = {
+            "directional_exponent": f.exponent,
+            "blur_scale": f.blur_scale,
+            "photodiode_side_m": (f.blur_scale[0] * a, f.blur_scale[1] * a),
+        }
+        for lt, v in f.gamma.items():
+            params[f"light_level_{lt}"] = v
+        for lt, v in f.crosstalk.items():
+            params[f"crosstalk_scale_{lt}"] = v
+        for lt, of in self.light_fits.items():
+            params[f"reference_irradiance_w_m2_{lt}"] = (
+                of.e_ref,
+                of.stderr.get("reference_irradiance_w_m2", 0.0),
             )
-            cases.append(("photodiode_side_scale", spec.recover_side_scale, g2))
-        for name, true, geom in cases:
-            cfg = light_config(
-                "ambient", angular_exponent=true if name == "angular_exponent" else 1.0
-            )
-            rend = (
-                self.renderer
-                if geom is self.geometry
-                else Renderer(geom, self.mask_params, self.cache, self.variant)
-            )
-            self.say(f"recovery: {name} = {true}")
-            obs = self.kernel_obs("ambient", poses, spec.kernel_spp, cfg=cfg, renderer=rend)
-            f = KernelFitter(self.geometry, {"ambient": self.wm(cfg)}, obs).fit(crosstalk=False)
-            res[name] = {
-                "true": true,
-                "exponent": f.exponent,
-                "blur_scale": f.blur_scale,
-                "gamma": f.gamma["ambient"],
-                "kernel_rel_rms": f.kernel_rel_rms["ambient"],
+        return params
+
+    @property
+    def kernels(self) -> dict:
+        """light -> kernel relative RMS before, after (optics), after (full), noise floor."""
+        d = self.detector
+        return {
+            lt: {
+                "before": d.kernel_before[lt],
+                "after_full": d.fit.kernel_rel_rms[lt],
+                "after_optics": self.light_fits[lt].kernel_rel_rms,
+                "noise": d.fit.kernel_noise_rel[lt],
             }
-        self.recovery_res = res
-
-    def terrain(self):
-        spec = self.spec
-        lt = "led" if "led" in self.lights else self.lights[0]
-        tex = builtin_texture("gravel", pixel_size_m=VAL_PIXEL_M)
-        rng = np.random.default_rng(self.seed + 999)
-        poses = _poses(rng, rng.uniform(0.9, 1.1, spec.terrain_poses), self.h_nom, yaw0=False)
-        ext = (-0.25, 0.25, -0.25, 0.25)
-        rows = []
-        base = None
-        cases = [("planar", 0.0, light_config(lt))]
-        for a in spec.terrain_amplitudes_m:
-            cases.append(
-                (
-                    "amplitude",
-                    a,
-                    light_config(
-                        lt,
-                        terrain=Terrain(
-                            kind="undulating",
-                            amplitude_m=a,
-                            wavelength_m=0.05,
-                            seed=self.seed,
-                            extent_m=ext,
-                        ),
-                    ),
-                )
-            )
-        for t in spec.tilts_rad:
-            cases.append(("pitch", t, light_config(lt, pitch_rad=t)))
-            cases.append(("roll", t, light_config(lt, roll_rad=t)))
-        self.say(f"terrain and tilt: {len(cases)} cases x {len(poses)} poses")
-        with torch.no_grad():
-            pred = np.stack([self.predict_full(p, tex, lt).numpy() for p in poses])
-        for kind, val, cfg in cases:
-            ren = np.stack(
-                [
-                    self.renderer.measure(cfg, tex, p, spec.signal_spp, self.seed + 31 + i)[
-                        "irradiance"
-                    ]
-                    for i, p in enumerate(poses)
-                ]
-            )
-            m = signal_metrics(ren, pred)
-            if kind == "planar":
-                base = m
-            rows.append({"kind": kind, "value": val, **m})
-        self.terrain_rows = rows
-        self.terrain_base = base
+            for lt in d.fitter.lights
+        }
 
 
-def run_calibration(
-    out_dir,
-    scale: str = "small",
-    *,
-    cache_dir=None,
-    lights=LIGHTS,
-    seed: int = 0,
-    variant: str | None = None,
-    mask_params: MaskParams = FIXED_GABOR,
-    geometry: SensorGeometry | None = None,
-    crosstalk_term: bool = True,
-    fit_exponent: bool = True,
-    fit_blur: bool = True,
-    extras: bool = True,
-    progress=None,
-) -> CalibrationSummary:
+def run_calibration(settings: CalibrationSettings, progress=None) -> CalibrationResult:
     """Render a calibration set, fit the simulator, validate it, write the report.
 
-    Args:
-        out_dir: everything is written under it: ``calibration.toml``, ``report.md``,
-            ``figures/*.png``, ``render_cache/`` (unless ``cache_dir``).
-        scale: ``tiny`` (tests, demo: about a minute or two on 2 cores), ``small``, ``full``.
-        cache_dir: content-addressed render cache (default ``out_dir/render_cache``); a
-            rerun with other fit settings renders nothing.
-        lights: which of ``ambient`` (idealised), ``led``, ``daylight`` to fit and validate.
-        crosstalk_term, fit_exponent, fit_blur: fit settings (no effect on the renders).
-        extras: also the trajectory, gradients, recovery and terrain/tilt studies.
-        progress: callable taking a status line (e.g. ``print``), or None.
+    The studies in order, each taking what it needs and returning a frozen result:
+    :func:`fit_detector` -> :func:`fit_light` per light -> :func:`validate` -> (extras)
+    :func:`study_trajectory`, :func:`study_gradients`, :func:`study_recovery`,
+    :func:`study_terrain` -> :func:`make_calibration`; then ``calibration.toml`` and the
+    report (:func:`~scenes.calibrate.report.write_report`, which reads the result only).
+    ``progress``: a callable taking a status line (e.g. ``print``), or None.
     """
-    if scale not in SCALES:
-        raise ValueError(f"scale must be one of {SCALES}, got {scale!r}")
-    for lt in lights:
-        if lt not in LIGHTS:
-            raise ValueError(f"unknown light {lt!r}; choose from {LIGHTS}")
-    t0 = time.perf_counter()
-    geometry = geometry or SensorGeometry()
-    run = _Run(
-        out_dir,
-        scale,
-        cache_dir,
-        lights,
-        seed,
-        variant,
-        mask_params,
-        geometry,
-        crosstalk_term,
-        fit_exponent,
-        fit_blur,
-        progress,
-    )
     from ..variant import set_variant
+    from .report import write_report
 
-    set_variant(variant)
+    t0 = time.perf_counter()
+    s = settings
+    s.out_dir.mkdir(parents=True, exist_ok=True)
+    rig = Rig.build(s)
+    set_variant(s.variant)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small tensors: one thread is faster, and the cores are shared
     try:
-        run.fit()
-        run.validate()
-        run.traj_metrics = run.grad_metrics = run.recovery_res = None
-        run.terrain_rows = []
-        if extras:
-            run.trajectory()
-            run.gradients()
-            run.recovery()
-            run.terrain()
+        detector = fit_detector(rig, progress)
+        light_fits = {lt: fit_light(rig, detector, lt, progress) for lt in s.lights}
+        validation = validate(rig, detector, light_fits, progress)
+        traj = grads = recovery = terrain = None
+        if s.extras:
+            traj = study_trajectory(rig, detector, light_fits, progress)
+            grads = study_gradients(rig, detector, light_fits, progress)
+            recovery = study_recovery(rig, progress)
+            terrain = study_terrain(rig, detector, progress)
     finally:
         torch.set_num_threads(threads)
-    cal = run.calibration()
-    cal_path = cal.save(run.out / "calibration.toml")
-    from .report import write_report
-
-    figures, report_path = write_report(run, cal)
-    a = geometry.photodiode_side_m
-    params = {
-        "directional_exponent": run.full.exponent,
-        "blur_scale": run.full.blur_scale,
-        "photodiode_side_m": (run.full.blur_scale[0] * a, run.full.blur_scale[1] * a),
-    }
-    for lt, v in run.full.gamma.items():
-        params[f"light_level_{lt}"] = v
-    for lt, v in run.full.crosstalk.items():
-        params[f"crosstalk_scale_{lt}"] = v
-    for lt, of in run.optics_fits.items():
-        params[f"reference_irradiance_w_m2_{lt}"] = (
-            of.e_ref,
-            of.stderr.get("reference_irradiance_w_m2", 0.0),
-        )
-    kernels = {
-        lt: {
-            "before": run.kernel_before[lt],
-            "after_full": run.full.kernel_rel_rms[lt],
-            "after_optics": run.optics_fits[lt].kernel_rel_rms,
-            "noise": run.full.kernel_noise_rel[lt],
-        }
-        for lt in run.fitter.lights
-    }
-    return CalibrationSummary(
-        out_dir=run.out,
+    cal = make_calibration(s, detector, light_fits, validation)
+    cal_path = cal.save(s.out_dir / "calibration.toml")
+    result = CalibrationResult(
+        settings=s,
+        detector=detector,
+        light_fits=light_fits,
+        validation=validation,
+        trajectory=traj,
+        gradients=grads,
+        recovery=recovery,
+        terrain=terrain,
+        calibration=cal,
         calibration_path=cal_path,
-        report_path=report_path,
-        figures=figures,
-        parameters=params,
-        validation=run.validation,
-        trajectory=run.traj_metrics or {},
-        gradients=run.grad_metrics or {},
-        recovery=run.recovery_res or {},
-        terrain={"rows": run.terrain_rows},
-        kernels=kernels,
         renders={
-            "rendered": run.cache.misses,
-            "cached": run.cache.hits,
-            "render_seconds": run.cache.seconds,
+            "rendered": rig.cache.misses,
+            "cached": rig.cache.hits,
+            "render_seconds": rig.cache.seconds,
         },
+        seconds=0.0,
+    )
+    figures, report_path = write_report(result)
+    return replace(
+        result,
+        figures=figures,
+        report_path=report_path,
         seconds=time.perf_counter() - t0,
-        scale=scale,
-        lights=tuple(lights),
     )

@@ -1,4 +1,5 @@
-"""``report.md`` and its PNG figures for a calibration run."""
+"""``report.md`` and its PNG figures for a calibration run: they read the frozen
+:class:`~scenes.calibrate.pipeline.CalibrationResult` only."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from optics.geometry import DETECTOR_NAMES
-from optics.io import atomic_write_text, save_figure_atomic
+from optics.io import atomic_write_text, dumps_toml, save_figure_atomic
+
+from .pipeline import CalibrationResult, DetectorFit, TerrainStudy, TrajectoryStudy, Validation
 
 
 def _plt():
@@ -24,12 +27,12 @@ def _save(fig, path: Path) -> Path:
     return save_figure_atomic(fig, path, dpi=110, bbox_inches="tight")
 
 
-def _fig_scatter(run, path):
+def _fig_scatter(val: Validation, path):
     plt = _plt()
-    lights = list(run.val_records)
+    lights = list(val.records)
     fig, axes = plt.subplots(1, len(lights), figsize=(4.2 * len(lights), 4), squeeze=False)
     for ax, lt in zip(axes[0], lights):
-        r = run.val_records[lt]
+        r = val.records[lt]
         for key, lab, c in (
             ("before", "before", "0.6"),
             ("optics", "after (optics)", "C0"),
@@ -45,10 +48,10 @@ def _fig_scatter(run, path):
     return _save(fig, path)
 
 
-def _fig_residuals(run, path):
+def _fig_residuals(val: Validation, path):
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for lt, r in run.val_records.items():
+    for lt, r in val.records.items():
         for key, mk in (("optics", "o"), ("full", "x")):
             rel = (r[key] / r["ren"] - 1).mean(1) * 100
             axes[0].scatter(r["h"] * 100, rel, marker=mk, label=f"{lt} ({key})", s=18)
@@ -62,9 +65,9 @@ def _fig_residuals(run, path):
     return _save(fig, path)
 
 
-def _fig_timeseries(run, path):
+def _fig_timeseries(traj: TrajectoryStudy, path):
     plt = _plt()
-    tr = run.traj
+    tr = traj.series
     fig, axes = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True)
     for ax, (i, j, name) in zip(axes, ((0, 1, "s_cos"), (2, 3, "s_sin"))):
         for key, lab, st in (
@@ -82,17 +85,17 @@ def _fig_timeseries(run, path):
     return _save(fig, path)
 
 
-def _fig_kernels(run, path):
+def _fig_kernels(det: DetectorFit, path):
     plt = _plt()
-    lights = run.fitter.lights
+    lights = det.fitter.lights
     fig, axes = plt.subplots(len(lights), 2, figsize=(10, 2.8 * len(lights)), squeeze=False)
-    bases = run.fitter.bases(run.full.exponent[0], run.full.blur_scale[0])
-    b0 = run.fitter.bases(1.0, 1.0)
+    bases = det.fitter.bases(det.fit.exponent[0], det.fit.blur_scale[0])
+    b0 = det.fitter.bases(1.0, 1.0)
     for row, lt in zip(axes, lights):
-        i = next(i for i, o in enumerate(run.fitter.obs) if o.light == lt)
-        o = run.fitter.obs[i]
-        g = run.full.gamma[lt][0]
-        d = g * run.full.crosstalk.get(lt, (0.0, 0.0))[0]
+        i = next(i for i, o in enumerate(det.fitter.obs) if o.light == lt)
+        o = det.fitter.obs[i]
+        g = det.fit.gamma[lt][0]
+        d = g * det.fit.crosstalk.get(lt, (0.0, 0.0))[0]
         model = g * bases[i][0] + d * bases[i][1]
         before = b0[i][0]
         x = o.window.x * 1000
@@ -110,9 +113,9 @@ def _fig_kernels(run, path):
     return _save(fig, path)
 
 
-def _fig_terrain(run, path):
+def _fig_terrain(terrain: TerrainStudy, path):
     plt = _plt()
-    rows = run.terrain_rows
+    rows = terrain.rows
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     am = [r for r in rows if r["kind"] in ("planar", "amplitude")]
     axes[0].plot(
@@ -147,26 +150,30 @@ def _pct(v):
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f} %"
 
 
-def write_report(run, cal) -> tuple[dict, Path]:
-    fig_dir = run.out / "figures"
+def write_report(res: CalibrationResult) -> tuple[dict, Path]:
+    """Write ``report.md`` and ``figures/*.png`` under the run's folder; (figures, path)."""
+    st = res.settings
+    out = st.out_dir
+    fig_dir = out / "figures"
     figs = {
-        "kernels": _fig_kernels(run, fig_dir / "kernels.png"),
-        "scatter": _fig_scatter(run, fig_dir / "scatter.png"),
-        "residuals": _fig_residuals(run, fig_dir / "residuals.png"),
+        "kernels": _fig_kernels(res.detector, fig_dir / "kernels.png"),
+        "scatter": _fig_scatter(res.validation, fig_dir / "scatter.png"),
+        "residuals": _fig_residuals(res.validation, fig_dir / "residuals.png"),
     }
-    if run.traj_metrics:
-        figs["timeseries"] = _fig_timeseries(run, fig_dir / "timeseries.png")
-    if run.terrain_rows:
-        figs["terrain"] = _fig_terrain(run, fig_dir / "terrain.png")
-    f = run.full
-    a = run.geometry.photodiode_side_m
+    if res.trajectory:
+        figs["timeseries"] = _fig_timeseries(res.trajectory, fig_dir / "timeseries.png")
+    if res.terrain and res.terrain.rows:
+        figs["terrain"] = _fig_terrain(res.terrain, fig_dir / "terrain.png")
+    f = res.detector.fit
+    a = st.geometry.photodiode_side_m
+    mp = st.mask_params
     L = [
-        f"# Calibration of the analytic simulator against Mitsuba renders (scale `{run.scale}`)",
+        f"# Calibration of the analytic simulator against Mitsuba renders (scale `{st.scale}`)",
         "",
-        f"Mask: {run.mask_params.kind} xi0={run.mask_params.xi0:g} sigma={run.mask_params.sigma:g} "
-        f"alpha={run.mask_params.alpha:g}; h_nom = {run.h_nom * 100:g} cm; lights: "
-        f"{', '.join(run.lights)}. Renders: {run.cache.misses} rendered "
-        f"({run.cache.seconds:.0f} s), {run.cache.hits} from the cache. "
+        f"Mask: {mp.kind} xi0={mp.xi0:g} sigma={mp.sigma:g} alpha={mp.alpha:g}; "
+        f"h_nom = {st.geometry.h_nom_m * 100:g} cm; lights: "
+        f"{', '.join(st.lights)}. Renders: {res.renders['rendered']} rendered "
+        f"({res.renders['render_seconds']:.0f} s), {res.renders['cached']} from the cache. "
         "Definitions and method: docs/calibration.md.",
         "",
         "## Fitted parameters (kernel fit; standard errors from the Jacobian, MC-correlation "
@@ -184,7 +191,7 @@ def write_report(run, cal) -> tuple[dict, Path]:
         L.append(f"| light level {lt} (full model, 1 = nominal) | {v:.4f} | {s:.4f} | 1 |")
     for lt, (v, s) in f.crosstalk.items():
         L.append(f"| crosstalk visibility factor {lt} (1 = geometric) | {v:.4f} | {s:.4f} | 1 |")
-    for lt, of in run.optics_fits.items():
+    for lt, of in res.light_fits.items():
         il = of.illumination
         se = of.stderr
         L.append(
@@ -225,10 +232,10 @@ def write_report(run, cal) -> tuple[dict, Path]:
         "| light | before | after (optics) | after (full) | MC noise floor |",
         "|---|---:|---:|---:|---:|",
     ]
-    for lt in run.fitter.lights:
+    for lt in res.detector.fitter.lights:
         L.append(
-            f"| {lt} | {_pct(run.kernel_before[lt])} | "
-            f"{_pct(run.optics_fits[lt].kernel_rel_rms)} | {_pct(f.kernel_rel_rms[lt])} | "
+            f"| {lt} | {_pct(res.detector.kernel_before[lt])} | "
+            f"{_pct(res.light_fits[lt].kernel_rel_rms)} | {_pct(f.kernel_rel_rms[lt])} | "
             f"{_pct(f.kernel_noise_rel[lt])} |"
         )
     L += [
@@ -251,7 +258,7 @@ def write_report(run, cal) -> tuple[dict, Path]:
         "| beyond noise | corr. | MC noise (det / diff) |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for lt, d in run.validation.items():
+    for lt, d in res.validation.metrics.items():
         for key in ("before", "after_optics", "after_full"):
             m = d[key]
             L.append(
@@ -276,8 +283,8 @@ def write_report(run, cal) -> tuple[dict, Path]:
         "![residuals](figures/residuals.png)",
         "",
     ]
-    if run.traj_metrics:
-        t = run.traj_metrics
+    if res.trajectory:
+        t = res.trajectory.metrics
         L += [
             "## Moving trajectory",
             "",
@@ -299,8 +306,8 @@ def write_report(run, cal) -> tuple[dict, Path]:
                 f"{m['phase_error_deg']:.2f} | {_pct(m['rel_rms_detectors'])} |"
             )
         L += ["", "![timeseries](figures/timeseries.png)", ""]
-    if run.grad_metrics:
-        g = run.grad_metrics
+    if res.gradients:
+        g = res.gradients.metrics
         L += [
             "## Mask-parameter gradients",
             "",
@@ -320,21 +327,21 @@ def write_report(run, cal) -> tuple[dict, Path]:
                 f"{_pct(m['rel_rms'])} |"
             )
         L += ["", "Target: cosine similarity >= 0.95.", ""]
-    if run.recovery_res:
+    if res.recovery and res.recovery.results:
         L += [
             "## Recovery of non-default detector parameters (ambient renders)",
             "",
             "| rendered with | fitted n | fitted blur scale | kernel rel. RMS |",
             "|---|---:|---:|---:|",
         ]
-        for name, r in run.recovery_res.items():
+        for name, r in res.recovery.results.items():
             L.append(
                 f"| {name} = {r['true']} | {r['exponent'][0]:.3f} +- {r['exponent'][1]:.3f} "
                 f"| {r['blur_scale'][0]:.3f} +- {r['blur_scale'][1]:.3f} | "
                 f"{_pct(r['kernel_rel_rms'])} |"
             )
         L.append("")
-    if run.terrain_rows:
+    if res.terrain and res.terrain.rows:
         L += [
             "## Undulating ground and chassis tilt (finding, not a target)",
             "",
@@ -344,7 +351,7 @@ def write_report(run, cal) -> tuple[dict, Path]:
             "| beyond noise | corr. s_cos,s_sin |",
             "|---|---:|---:|---:|---:|---:|---:|",
         ]
-        for r in run.terrain_rows:
+        for r in res.terrain.rows:
             v = (
                 f"{r['value'] * 1000:.1f} mm"
                 if r["kind"] in ("planar", "amplitude")
@@ -360,11 +367,9 @@ def write_report(run, cal) -> tuple[dict, Path]:
         "## calibration.toml",
         "",
         "```toml",
-        (run.out / "calibration.toml").read_text()
-        if (run.out / "calibration.toml").exists()
-        else "",
+        dumps_toml(res.calibration.to_toml_dict()),  # what calibration.toml holds
         "```",
         "",
     ]
-    path = atomic_write_text(run.out / "report.md", "\n".join(L))
+    path = atomic_write_text(out / "report.md", "\n".join(L))
     return figs, path
