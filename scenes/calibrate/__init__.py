@@ -2,8 +2,8 @@
 
 ``run_calibration(CalibrationSettings(out_dir, scale=...))`` renders a calibration set (cached
 by content), fits the simulator's free parameters on response kernels, validates on separate
-textures and poses (study functions with frozen results), and writes ``calibration.toml`` (read by :mod:`optics.calibration`) and ``report.md``.
-See docs/calibration.md.
+textures and poses (study functions with frozen results), and writes ``calibration.toml``
+(read by :mod:`optics.calibration`) and ``report.md``. See docs/calibration.md.
 """
 
 from .pipeline import SCALES, CalibrationResult, CalibrationSettings, run_calibration
