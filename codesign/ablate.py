@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optics.io import atomic_write_text, locks_output_dir
+from optics.io import atomic_write_text, derive_seed, locks_output_dir
 from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
@@ -206,7 +206,7 @@ def _predict_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Conf
     sd = SplitData(windows, prepared, None)
     if not any(p.requires_grad for p in model.mask.parameters()):
         sd = SplitData(windows, None, D.optical_signals(prepared, model.mask, cfg))
-    pred, _ = predict_split(model, sd, torch.device("cpu"), seed=D._seed_of(cfg.seed, 0, "eval"))
+    pred, _ = predict_split(model, sd, torch.device("cpu"), seed=derive_seed(cfg.seed, 0, "eval"))
     return pred
 
 
@@ -220,7 +220,7 @@ def _analytic(cfg: Config, ds: D.Dataset, prep: dict) -> tuple[dict, np.ndarray]
     win = {}
     for s in ("train", "test"):
         opt = D.optical_signals(prep[s], mask, cfg)
-        g = torch.Generator().manual_seed(D._seed_of(cfg.seed, 0, "eval"))
+        g = torch.Generator().manual_seed(derive_seed(cfg.seed, 0, "eval"))
         win[s] = D.to_windows(opt, cfg.electronics, generator=g).numpy()
     dec = AnalyticalDecoder(FIXED_GABOR.xi0, cfg.geometry)
     dec.calibrate(win["train"], ds.windows["train"].target.numpy())
