@@ -494,8 +494,8 @@ class DifferentialMeasurement:
 
 def plan(spp: int, batches: int = N_BATCHES) -> tuple[int, int, int]:
     """(points per batch (a power of two), batches, batches per kernel launch) for ``spp``
-    paths per detector: the largest power of two <= spp / batches, and as many batches as
-    fill ``spp`` (at least ``batches``)."""
+    paths per detector: the largest power of two <= spp / batches, and as many whole
+    batches as fit in ``spp`` (at least ``batches``; fewer than 2 batches' worth is lost)."""
     if not (isinstance(batches, int) and batches >= 2):
         raise ValueError(f"batches must be an int >= 2, got {batches!r}")
     if not (isinstance(spp, (int, np.integer)) and spp >= 2 * batches):
@@ -503,10 +503,9 @@ def plan(spp: int, batches: int = N_BATCHES) -> tuple[int, int, int]:
     points = 1 << int(math.floor(math.log2(spp / batches)))
     points = min(points, 1 << SOBOL_BITS, LANES_PER_PASS // 2)
     n_batch = int(spp // points)
-    per_launch = max(1, LANES_PER_PASS // (2 * points))
-    per_launch = min(per_launch, n_batch)
-    # equal launches (one compiled kernel): round the batch count to a multiple
-    n_batch = max(per_launch, (n_batch // per_launch) * per_launch)
+    cap = max(1, LANES_PER_PASS // (2 * points))
+    # equal launches (one compiled kernel): the largest batch count per launch dividing it
+    per_launch = max(d for d in range(1, min(cap, n_batch) + 1) if n_batch % d == 0)
     return points, n_batch, per_launch
 
 
