@@ -25,8 +25,9 @@ tracer, same films, rig, lights and ground) and changes only how paths are sampl
    response, the film's obliquity and 1/r^2), so the own-film weight is nearly constant;
    the neighbours' films (crosstalk, 15-17 % of the signal without baffles, and the rare
    bright paths that reach the sunlit or LED-lit ground outside the shield) get
-   ``CROSSTALK_SAMPLING`` each; the cos^n lobe keeps ``LOBE_SAMPLING`` so that every
-   direction is covered (one-sample MIS, balance heuristic).
+   ``CROSSTALK_SAMPLING`` each (``CROSSTALK_SAMPLING_SKY`` in daylight); the cos^n lobe
+   keeps ``LOBE_SAMPLING`` so that every direction is covered (one-sample MIS, balance
+   heuristic).
 4. **Sky sampling under the shield.** A ground point under the shield sees the sky only
    through the gap between the shield's bottom edge and the ground, at low elevations, so
    a cosine-distributed sky sample is mostly blocked (the daylight case was the noisy
@@ -61,6 +62,9 @@ SOBOL_BITS = 20  # at most 2^20 points per batch
 SOBOL_DIMS = 16
 FILM_FLOOR = 1e-3  # floor of the film-sampling density, relative to its peak
 CROSSTALK_SAMPLING = 0.05  # fraction of samples aimed at each neighbour's film (no baffles)
+# with daylight, more: the neighbours' films see the sunlit ground outside the shield (65 %
+# of the differential variance at 0.05; 0.1-0.15 halves it, measured at 65 536 paths)
+CROSSTALK_SAMPLING_SKY = 0.12
 LOBE_SAMPLING = 0.05  # fraction drawn from the cos^n lobe (covers every direction)
 SKY_COSINE_WEIGHT = 0.15  # MIS weight of the unrestricted cosine lobe for the sky sample
 BAND_MARGIN = (1.15, 0.02)  # e_band = min(pi/2, 1.15 e_max + 0.02 rad): pitch, edge slack
@@ -167,7 +171,8 @@ def _setup(scene: SensorScene) -> _Setup:
     samples for the same seed, as :func:`scenes.render.measure` does).
 
     Detector k draws ``LOBE_SAMPLING`` of its directions from the cos^n lobe, unless
-    baffles block them ``CROSSTALK_SAMPLING`` towards each neighbour's film, and the rest
+    baffles block them ``CROSSTALK_SAMPLING`` (``CROSSTALK_SAMPLING_SKY`` in daylight)
+    towards each neighbour's film, and the rest
     towards its own film. On film j the density is proportional to the film's own pixels'
     transmittance times the geometric factor cos^(n+3) seen from the photodiode's centre
     (n the angular exponent: response cos^n, cos of the film's tilt, 1/r^2), floored at
@@ -182,7 +187,8 @@ def _setup(scene: SensorScene) -> _Setup:
 
     cfg = scene.config
     hs = cfg.housing
-    p_x = 0.0 if hs.baffles else CROSSTALK_SAMPLING
+    sky = cfg.daylight.on and cfg.daylight.irradiance_w_m2 > 0
+    p_x = 0.0 if hs.baffles else (CROSSTALK_SAMPLING_SKY if sky else CROSSTALK_SAMPLING)
     p_own = 1.0 - LOBE_SAMPLING - 3 * p_x
     prob = np.full((4, 4), p_x)
     np.fill_diagonal(prob, p_own)
