@@ -6,13 +6,16 @@ level; rendering the four detectors independently (:func:`scenes.render.measure`
 them mostly noise. This estimator keeps the light transport of :mod:`scenes.render` (same
 tracer, same films, rig, lights and ground) and changes only how paths are sampled:
 
-1. **Common random numbers for the pair.** Each sample traces one path for the + detector
-   and one for the - detector of a pair from the same quasi-random point (photodiode point,
-   film point by inversion of each film's own density, lobe direction, light samples). The
-   pair's films are complementary (cos+ is bright where cos- is dark), so the two paths are
-   not mirror images, but their weights are positively correlated (common factors: the
-   fall-off, the light sample's quantile, the shadowing at the same depth of the view), so
-   Var(f+ - f-) < Var(f+) + Var(f-). ``crn=False`` scrambles the two independently.
+1. **Mirrored common random numbers.** Each sample traces one path for the + detector of a
+   pair and, from the same quasi-random point, the mirror image (y -> -y in the sensor
+   frame) of that sampling for the - detector: photodiode point, film point (the -
+   detector inverts its own film's density in mirrored coordinates), window choice, lobe
+   direction, sky direction and LED point. Rig, shield and lights are mirror-symmetric
+   (the LED when it lies in y = 0), so the two paths share their shadows, their light
+   samples and their rare bright paths, and Var(f+ - f-) << Var(f+) + Var(f-). Where the
+   symmetry is broken (roll, terrain, an off-axis LED) each path keeps its own exact pdf:
+   the estimate stays unbiased, only less correlated. ``crn=False`` scrambles the two
+   independently, without the mirror.
 2. **Randomised quasi-Monte Carlo.** The random numbers are a Sobol sequence (Joe-Kuo
    direction numbers, from scipy) under a hash-based nested uniform (Owen) scramble
    (Burley 2020, "Practical hash-based Owen scrambling"). Each scrambled point is exactly
@@ -158,7 +161,7 @@ class _Setup:
     m: int  # film-sampling cells per side (the film's own pixels)
     row_cdf: object  # (8, m) float32: the four films' maps, then the same maps mirrored
     col_cdf: object  # (8, m, m) float32
-    cell_pmf: object  # (4, m, m) float32 (the density itself: the mirror does not change it)
+    cell_pmf: object  # (8, m, m) float32: the cell probabilities those float32 CDFs sample
     led_sign: tuple  # (s1, s2): the mirror y -> -y maps c + a e1 + b e2 to c + s1 a e1 + s2 b e2
 
 
@@ -172,10 +175,10 @@ def _setup(scene: SensorScene) -> _Setup:
 
     Detector k draws ``LOBE_SAMPLING`` of its directions from the cos^n lobe, unless
     baffles block them ``CROSSTALK_SAMPLING`` (``CROSSTALK_SAMPLING_SKY`` in daylight)
-    towards each neighbour's film, and the rest
-    towards its own film. On film j the density is proportional to the film's own pixels'
-    transmittance times the geometric factor cos^(n+3) seen from the photodiode's centre
-    (n the angular exponent: response cos^n, cos of the film's tilt, 1/r^2), floored at
+    towards each neighbour's film, and the rest towards its own film. On film j the density
+    is proportional to the film's own pixels' transmittance times the geometric factor
+    cos^(n+3) seen from the photodiode's centre (n the angular exponent: response cos^n,
+    cos of the film's tilt, 1/r^2), floored at
     ``FILM_FLOOR`` of its peak, so that the own-film weight T D G / pdf is nearly constant.
     """
     got = _SETUPS.get(scene)
@@ -207,7 +210,6 @@ def _setup(scene: SensorScene) -> _Setup:
     # the - detector samples in mirrored coordinates (image rows flipped): the same
     # density, but a quasi-random point lands on the mirror image of the + detector's
     row_cdf, col_cdf, pmf = _cdf_rows_cols(np.concatenate([w, w[:, ::-1]]))
-    pmf = pmf[:4]
     c, _n, e1, e2 = led_frame(cfg)
     mir = np.array([1.0, -1.0, 1.0])
     sign = [1.0 if np.allclose(mir * e, e) else -1.0 for e in (e1, e2)]
@@ -376,9 +378,10 @@ def _sample_film(setup: _Setup, tr: _Tracer, j, u_r, u_c, sigma: float):
     return px - 0.5 * tr.w + (mi.Float(col) + fc) * cell, py + sigma * ly
 
 
-def _film_pdf(setup: _Setup, tr: _Tracer, k, q, d):
+def _film_pdf(setup: _Setup, tr: _Tracer, k, q, d, sigma: float):
     """Solid-angle pdf of direction d from q under detector k's film strategies (the
-    windows are disjoint: only the one d crosses contributes)."""
+    windows are disjoint: only the one d crosses contributes); sigma = -1: the mirrored
+    maps' own float32 cell probabilities."""
     dr, mi = tr.dr, tr.mi
     m = setup.m
     tz = (-tr.f - q.z) / d.z
@@ -396,7 +399,10 @@ def _film_pdf(setup: _Setup, tr: _Tracer, k, q, d):
     col = mi.UInt32(dr.clip(dr.floor((lx + hw) / tr.w * m), 0, m - 1))
     row = mi.UInt32(dr.clip(dr.floor((hw - ly) / tr.w * m), 0, m - 1))
     jj = dr.select(on, j, 0)
-    pmf = dr.gather(mi.Float, setup.cell_pmf, (jj * m + row) * m + col, on)
+    if sigma < 0:  # the mirrored map of film j: rows flipped
+        pmf = dr.gather(mi.Float, setup.cell_pmf, ((jj + 4) * m + (m - 1 - row)) * m + col, on)
+    else:
+        pmf = dr.gather(mi.Float, setup.cell_pmf, (jj * m + row) * m + col, on)
     prob = dr.gather(
         mi.Float, mi.Float(setup.window_prob.astype(np.float32).ravel()), k * 4 + jj, on
     )
@@ -461,7 +467,7 @@ def _pair_lanes(scene, frame, setup, n_lanes: int, points: int, seed: int, batch
         cos_i = dr.maximum(-d.z, 0.0)
         resp = dr.power(cos_i, nexp) if nexp != 1.0 else cos_i
         pdf = setup.lobe_prob * (nexp + 1.0) / (2 * math.pi) * resp
-        pdf = pdf + _film_pdf(setup, tr, k, q, d)
+        pdf = pdf + _film_pdf(setup, tr, k, q, d, sigma)
         active = (pdf > 0) & (cos_i > 0)
         lum, _fid = tr.radiance(q, d, st, active, led_visible=False)
         val = dr.select(active, lum * resp / pdf, 0.0)
