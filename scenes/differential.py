@@ -534,7 +534,8 @@ def measure_differential(
     ``spp`` paths per detector (the same budget as :func:`scenes.render.measure`: each
     sample traces one + path and one mirrored - path); split into at least ``batches``
     independently scrambled Sobol batches of a power-of-two size (see :func:`plan`).
-    The same ``seed`` gives the same samples at any pose.
+    The same ``seed`` gives the same samples at any pose. ``crn=False`` traces the - path
+    from an independent scramble without the mirror (for comparison; noisier).
     """
     import drjit as dr
 
