@@ -1,4 +1,4 @@
-"""The fast path's samples-per-cycle criterion (optics.simulator.check_fast_sampling).
+"""The fast path's samples-per-cycle criterion (optics.settings.check_fast_sampling).
 
 The criterion is only worth having if the grids it refuses or warns about really give wrong
 signals and the grids it accepts do not: both are measured here against the 128-px grid.
@@ -12,6 +12,7 @@ import pytest
 import torch
 from test_simulator_paths import NO_EL, curvy_run
 
+import optics.fast
 import optics.simulator as sim
 from optics import Mask, SensorGeometry
 from optics.masks import MaskParams
@@ -51,7 +52,7 @@ def test_refused_warned_and_accepted_grids(monkeypatch):
     assert float((warned - ref).norm() / ref.norm()) > 0.3  # the warning is deserved
     assert ok < 0.05 and ok_hi < 0.09
     # what is refused is far off indeed (measured with the check bypassed)
-    monkeypatch.setattr(sim, "check_fast_sampling", lambda xi0, opt: 0.0)
+    monkeypatch.setattr(optics.fast, "check_fast_sampling", lambda xi0, opt: 0.0)
     assert _rel_err(12.0, 16) > 1.0
 
 
