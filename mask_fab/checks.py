@@ -231,27 +231,41 @@ def _fp_message(layout: Layout, fp, s: CheckSettings) -> tuple[str, str | None]:
     return f, q
 
 
-def run_checks(layout: Layout, settings: CheckSettings | None = None) -> CheckReport:
+def hard_checks(layout: Layout, settings: CheckSettings | None = None) -> list[CheckResult]:
+    """The hard rules only (what blocks an export), in report order."""
     s = settings or CheckSettings()
     res = [check_min_features(layout), check_range(layout), check_residue(layout, s)]
-    p = layout.params
-    if p.kind == "freeform":
+    if layout.params.kind == "freeform":
         na = "not applicable: freeform masks have no design frequency or phase"
-        for rule in ("frequency", "quadrature"):
-            res.append(CheckResult(rule, True, True, na))
-        res.append(CheckResult("sensitivity", True, False, na))
-        res.append(CheckResult("monte-carlo", True, False, na))
-        return CheckReport(res)
+        return res + [CheckResult(rule, True, True, na) for rule in ("frequency", "quadrature")]
     fp = freq_phase(layout)
     fm, qm = _fp_message(layout, fp, s)
     res.append(
-        CheckResult("frequency", fp.xi_err <= s.xi0_tolerance, True, fm, {"xi_err": fp.xi_err})
+        CheckResult(
+            "frequency", fp.xi_err <= s.xi0_tolerance, True, fm, {"xi_err": fp.xi_err, "fp": fp}
+        )
     )
     if qm is None:
         res.append(CheckResult("quadrature", True, True, "not applicable: no sine pair"))
     else:
         ok = abs(fp.quad_err_deg) <= s.quadrature_tolerance_deg
         res.append(CheckResult("quadrature", ok, True, qm, {"quad_err_deg": fp.quad_err_deg}))
+    return res
+
+
+def run_checks(
+    layout: Layout, settings: CheckSettings | None = None, extra: list[CheckResult] = ()
+) -> CheckReport:
+    """Every rule; ``extra`` results (e.g. ``artwork-geometry`` of a file) come first."""
+    s = settings or CheckSettings()
+    res = list(extra) + hard_checks(layout, s)
+    p = layout.params
+    if p.kind == "freeform":
+        na = "not applicable: freeform masks have no design frequency or phase"
+        res.append(CheckResult("sensitivity", True, False, na))
+        res.append(CheckResult("monte-carlo", True, False, na))
+        return CheckReport(res)
+    fp = next(r for r in res if r.rule == "frequency").values["fp"]
     # sensitivities, each relative to the nominal print
     tol = layout.process.tolerance
     t_exp = tol.thermal_expansion_per_K * tol.temperature_range_K

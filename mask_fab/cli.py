@@ -68,6 +68,37 @@ def _export(args) -> int:
 
 
 def _check(args) -> int:
+    from pathlib import Path
+
+    from .artwork import ARTWORK_SUFFIXES
+
+    f = Path(args.file)
+    if f.suffix.lower() in ARTWORK_SUFFIXES:
+        given = [
+            o
+            for o, v in (
+                ("--process", args.process),
+                ("--h-nom-m", args.h_nom_m),
+                ("--print-side", args.print_side),
+            )
+            if v is not None
+        ]
+        if given:
+            raise ValueError(
+                f"{' '.join(given)} do(es) not apply to the artwork {str(f)!r}: its design and "
+                "process are embedded in it (check the mask TOML to try another process)"
+            )
+        from .export import check_artwork
+
+        report = check_artwork(f, lambda lay: _settings(args, lay))
+        print(report.text())
+        return 0 if report.ok else 1
+    if not (f.is_dir() or f.suffix.lower() == ".toml"):
+        raise ValueError(
+            f"check-mask: cannot tell what {str(f)!r} is from its extension "
+            f"{f.suffix or '(none)'!r}: give a mask TOML, a run folder or artwork "
+            f"({', '.join(ARTWORK_SUFFIXES)})"
+        )
     design = load_design(params=args.file, h_nom_m=args.h_nom_m)
     proc = resolve_process(args.process, design, args.print_side)
     layout = make_layout(design, proc)
@@ -99,7 +130,8 @@ def register(subparsers) -> None:
         "check-mask",
         help="fabrication checks of a mask design on a process",
         description="Run the fabrication checks of docs/mask_fab.md. FILE is a mask TOML, a "
-        "run folder, or an SVG exported by export-mask (its embedded design and process).",
+        "run folder, or artwork written by export-mask (SVG, PDF, GDSII): artwork is checked "
+        "from the geometry in the file, compared with the design embedded in it.",
     )
     c.add_argument("file", metavar="FILE")
     _common(c)

@@ -103,18 +103,29 @@ def _corner_min(g: np.ndarray, xs: np.ndarray, ys: np.ndarray, rule: float) -> f
 
 def measure_features(layout: Layout) -> Features:
     """Narrowest dark and clear features of the written mask rectangles (module docstring)."""
-    out = Features()
-    g_mm = layout.process.grid_m * 1e3
-    rule = max(layout.process.min_line_m, layout.process.min_space_m)
-    pad = max(1.0, 2 * rule / g_mm)  # clear ring, in grid units
+    groups = []
     for ma in layout.masks:
         rects = [r for r in layout.mask_rects() if r.detector == ma.detector and r.grey <= 0.5]
-        out.rects += len(rects)
-        if not rects:
+        groups.append(np.array([[r.x0, r.y0, r.x1, r.y1] for r in rects]).reshape(-1, 4))
+    return measure_rects(groups, [ma.square_mm for ma in layout.masks], layout.process)
+
+
+def measure_rects(groups_mm, squares_mm, process, unit_m: float = 1e-9) -> Features:
+    """:func:`measure_features` of dark rectangles (sheet mm, (n, 4) per mask) read from any
+    source, e.g. an artwork file; coordinates are taken on a lattice of ``unit_m`` (the
+    printer's grid for the layout, 1 nm for a file), which the raster of distinct edges
+    then represents exactly."""
+    out = Features()
+    u_mm = unit_m * 1e3
+    rule = max(process.min_line_m, process.min_space_m)
+    pad = max(1.0, 2 * rule / unit_m)  # clear ring, in lattice units
+    for q, sq in zip(groups_mm, squares_mm):
+        q = np.asarray(q, dtype=float).reshape(-1, 4)
+        out.rects += len(q)
+        if not len(q):
             continue
-        q = np.array([[r.x0, r.y0, r.x1, r.y1] for r in rects]) / g_mm
-        qi = np.round(q).astype(np.int64)
-        sx = np.array(ma.square_mm) / g_mm
+        qi = np.round(q / u_mm).astype(np.int64)
+        sx = np.array(sq) / u_mm
         xs = np.unique(np.concatenate([qi[:, 0], qi[:, 2], np.round(sx[[0, 2]])]))
         ys = np.unique(np.concatenate([qi[:, 1], qi[:, 3], np.round(sx[[1, 3]])]))
         xs = np.concatenate([[xs[0] - pad], xs, [xs[-1] + pad]]).astype(float)
@@ -124,12 +135,12 @@ def measure_features(layout: Layout) -> Features:
         iy0, iy1 = np.searchsorted(ys, qi[:, 1]), np.searchsorted(ys, qi[:, 3])
         for a, b, c, d in zip(iy0, iy1, ix0, ix1):
             g[a:b, c:d] = True
-        wx, wy = np.diff(xs) * layout.process.grid_m, np.diff(ys) * layout.process.grid_m
+        wx, wy = np.diff(xs) * unit_m, np.diff(ys) * unit_m
         dk, cl = _runs(g, wx)
         out.dark_x_m, out.clear_x_m = min(out.dark_x_m, dk), min(out.clear_x_m, cl)
         dk, cl = _runs(g.T, wy)
         out.dark_y_m, out.clear_y_m = min(out.dark_y_m, dk), min(out.clear_y_m, cl)
-        xm, ym = xs * layout.process.grid_m, ys * layout.process.grid_m
+        xm, ym = xs * unit_m, ys * unit_m
         for gg, xx, yy in (
             (g, xm, ym),
             (g[:, ::-1], -xm[::-1], ym),

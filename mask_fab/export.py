@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import re
 import tempfile
@@ -47,23 +46,24 @@ def load_geometry_table(path: Path) -> SensorGeometry | None:
     return SensorGeometry.from_dict(g, source=f"{path} [geometry]")
 
 
-def read_svg_design(path: Path) -> Design:
-    """The design embedded in an SVG this package exported (its ``<metadata>``)."""
-    from xml.etree import ElementTree as ET
+def design_from_metadata(meta: dict, path: str | Path) -> Design:
+    """The design embedded in an artwork file (``mask_fab.artwork`` reads the metadata)."""
+    from .artwork import ArtworkError
 
-    root = ET.parse(path).getroot()
-    md = root.find("{http://www.w3.org/2000/svg}metadata")
-    if md is None or not (md.text or "").strip():
-        raise ValueError(f"{str(path)!r} has no mask_fab metadata (not exported by mvio?)")
-    meta = json.loads(md.text)["mask_fab"]
-    if "mask" not in meta:
-        raise ValueError(
-            f"{str(path)!r}: freeform designs are not embedded in the SVG; check the mask TOML"
-        )
-    params = MaskParams.from_toml_dict(meta["mask"], source=str(path))
-    geo = SensorGeometry.from_dict(meta["geometry"], source=f"{path} geometry")
-    proc = profile_from_dict(meta["process_profile"], source=f"{path} process")
-    return Design(params, geo, str(path), proc)
+    try:
+        params = MaskParams.from_toml_dict(meta["mask"], source=str(path))
+        geo = SensorGeometry.from_dict(meta["geometry"], source=f"{path} geometry")
+        proc = profile_from_dict(meta["process_profile"], source=f"{path} process")
+    except (ValueError, KeyError, TypeError) as e:
+        raise ArtworkError(f"artwork {str(path)!r}: its embedded design is invalid: {e}") from e
+    return Design(params, geo, str(meta.get("source") or path), proc)
+
+
+def read_svg_design(path: Path) -> Design:
+    """The design embedded in an artwork file this package exported (SVG, PDF or GDSII)."""
+    from .artwork import read_artwork
+
+    return design_from_metadata(read_artwork(path).metadata, path)
 
 
 def load_design(
@@ -85,7 +85,7 @@ def load_design(
         p = Path(params)
         if p.is_dir():
             return load_design(run=p, h_nom_m=h_nom_m)
-        if p.suffix.lower() == ".svg":
+        if p.suffix.lower() in (".svg", ".pdf", ".gds"):
             d = read_svg_design(p)
             mp, geo, proc, source = d.params, d.geometry, d.process, d.source
         else:
@@ -186,3 +186,61 @@ def resolve_process(name: str | None, design: Design, print_side: str | None) ->
     if print_side:
         proc = proc.with_print_side(print_side)
     return proc
+
+
+def check_artwork(path: str | Path, settings_for=None) -> CheckReport:
+    """Check an artwork file from the geometry in it (``mask_fab.artwork``).
+
+    The design embedded in the file is rebuilt, rendered by the same writer and read back
+    by the same parser; ``artwork-geometry`` (hard) fails on any difference (missing,
+    extra, moved or rescaled shapes, marks, sheet size). Every other rule is then measured
+    on a layout whose mask art is the file's: min line/space on its rectangles, residue,
+    frequency and quadrature on the rows rebuilt from its area, coverage per mask.
+    ``settings_for(layout) -> CheckSettings`` (default: the defaults) gets the rebuilt
+    layout (a decoder may need it)."""
+    from .artwork import (
+        compare_artwork,
+        expected_artwork,
+        layout_from_artwork,
+        read_artwork,
+        split_masks,
+    )
+    from .checks import CheckResult
+
+    art = read_artwork(path)
+    meta = art.metadata
+    d = design_from_metadata(meta, path)
+    lay = build_layout(
+        d.params,
+        d.geometry,
+        d.process,
+        title=str(meta.get("title") or ""),
+        source=str(meta.get("source") or ""),
+        version=str(meta.get("version") or "") or None,
+    )
+    lay.metadata.update(
+        mask=d.params.to_toml_dict(),
+        geometry=d.geometry.to_dict(),
+        process_profile=d.process.to_toml_dict(),
+    )
+    squares = [ma.square_mm for ma in lay.masks]
+    names = [ma.name for ma in lay.masks]
+    diffs = compare_artwork(art, expected_artwork(lay, art.fmt), squares, names, d.process)
+    found, _ = split_masks(art, squares, d.process)
+    cov = ", ".join(
+        f"{n} {m.dark_fraction * 100:.2f} % dark, mean T {m.mean_transmittance:.4f}"
+        for n, m in zip(names, found)
+    )
+    n_rects = sum(len(m.rects_mm) for m in found)
+    if diffs:
+        msg = f"{art.fmt} {str(path)!r} differs from its embedded design: " + "; ".join(diffs)
+    else:
+        msg = (
+            f"the {n_rects} mask rectangles, the marks and the sheet of {art.fmt} "
+            f"{str(path)!r} match the embedded design exactly"
+        )
+    geo_res = CheckResult(
+        "artwork-geometry", not diffs, True, f"{msg}; measured: {cov}", {"diffs": diffs}
+    )
+    settings = settings_for(lay) if settings_for else None
+    return run_checks(layout_from_artwork(lay, found), settings, extra=[geo_res])

@@ -7,12 +7,16 @@ bottom-left corner, as the SVG/PDF sheet. Layers:
   the rectangles of the SVG's ``<g id="masks">``;
 * ``LAYER_MARKS`` (2): registration and crop marks, orientation arrow, scale bar, and the
   labels and text block as polygon text (printed on the film);
-* ``LAYER_OUTLINE`` (3): the sheet outline.
+* ``LAYER_OUTLINE`` (3): the sheet outline;
+* ``LAYER_META`` (63): labels (no geometry) holding the design as JSON, in chunks
+  ``MASKFAB:<i>:<text>``, so that ``check-mask`` can rebuild and compare the artwork.
 
 A grey (inkjet) process has no binary geometry: asking for GDSII raises a ValueError.
 """
 
 from __future__ import annotations
+
+import json
 
 import gdstk
 
@@ -21,6 +25,9 @@ from .layout import Layout
 LAYER_MASK = 1
 LAYER_MARKS = 2
 LAYER_OUTLINE = 3
+LAYER_META = 63
+META_PREFIX = "MASKFAB:"
+_META_CHUNK = 400  # characters per label (GDSII strings are at most 512 bytes)
 UM_PER_MM = 1000.0
 
 
@@ -64,6 +71,10 @@ def build_library(layout: Layout, cell_name: str = "MVIO_MASKS") -> gdstk.Librar
     cell.add(
         gdstk.rectangle((0, 0), (layout.width_mm * s, layout.height_mm * s), layer=LAYER_OUTLINE)
     )
+    meta = json.dumps({"mask_fab": layout.metadata}, sort_keys=True, default=str)
+    for i in range(0, len(meta), _META_CHUNK):
+        text = f"{META_PREFIX}{i // _META_CHUNK}:{meta[i : i + _META_CHUNK]}"
+        cell.add(gdstk.Label(text, (0, -(i // _META_CHUNK) * 10.0), layer=LAYER_META))
     return lib
 
 

@@ -295,7 +295,11 @@ def _spread(total: float, n_rows: int, quantum: int, lo: int, hi: int, phase: fl
 
 
 def pwm2d_bars(
-    fill: np.ndarray, cell_grid: np.ndarray, process: ProcessProfile, n_rows: int
+    fill: np.ndarray,
+    cell_grid: np.ndarray,
+    process: ProcessProfile,
+    n_rows: int,
+    only_rows: np.ndarray | None = None,
 ) -> tuple[list[list[tuple[int, int]]], int, int]:
     """Clear intervals (grid units) of ``n_rows`` rows of one band (the pwm2d halftone).
 
@@ -318,7 +322,8 @@ def pwm2d_bars(
 
     What cannot be made (grid, dash counts) is carried to the next element along x
     (``low_fill_rule = "diffuse"``; ``"drop"`` discards it). Needs ``pitch >= 2 min_line +
-    min_space`` (low cells' margins). Returns the rows' clear intervals, the number of
+    min_space`` (low cells' margins). ``only_rows`` (n_rows,) bool: assemble only those
+    rows (the others come back empty). Returns the rows' clear intervals, the number of
     cells/boundaries the min line/space rule turned into dashes, and the dashed columns.
     """
     g = process.grid_m
@@ -331,6 +336,11 @@ def pwm2d_bars(
     low = amount < ms
     dark = p - amount  # darkness per row of each cell, grid units
     diffuse = process.low_fill_rule == "diffuse"
+    # Each side of a non-low cell may carry at most ``cap`` of dark in any row, so that its
+    # clear is >= min_space in every row and between any two rows (diagonally, and across
+    # bands, whose rows are unrelated): the clear of every non-low cell always contains its
+    # central ``p - 2 cap >= min_space``.
+    cap = (p - ms) // 2
     kcl = np.zeros((n, n_rows), dtype=np.int64)  # low cells: clear dash width per row
     a_r = np.zeros((n + 1, n_rows), dtype=np.int64)  # dark of boundary b left of x_b
     c_r = np.zeros((n + 1, n_rows), dtype=np.int64)  # and right of x_b
@@ -347,21 +357,23 @@ def pwm2d_bars(
             want = max(want, 0.0)
             phase = (b * _GOLDEN + 0.5) % 1.0
             if lft is not None and rgt is not None or b in (0, n):
-                # a line between two clear cells (or the clear film outside)
-                # the clear beside the line keeps >= min_space
-                hi = min(int(p[i]) for i in (lft, rgt) if i is not None) - ms
-                d = _spread(want * n_rows, n_rows, ml, ml, max(ml, hi), phase)
+                # a line between two clear cells (or the clear film outside): each half
+                # within its cell's cap; a line that cannot be min_line wide is not made
+                cl = int(cap[lft]) if lft is not None else 0
+                cr = int(cap[rgt]) if rgt is not None else 0
+                hi = cl + cr
+                if hi >= ml:
+                    d = _spread(want * n_rows, n_rows, ml, ml, hi, phase)
+                else:
+                    d = np.zeros(n_rows, dtype=np.int64)
                 if want < ml and d.any():
                     dashed += 1
-                if b == 0:
-                    c_r[b] = d
-                elif b == n:
-                    a_r[b] = d
-                else:
-                    a_r[b] = d // 2
-                    c_r[b] = d - d // 2
+                left = np.clip(d // 2, d - cr, cl)  # d <= cl + cr: both halves fit
+                a_r[b] = left
+                c_r[b] = d - left
             else:  # next to a low cell: only this side's half, merged with its margin
-                d = np.full(n_rows, max(0, round(want)), dtype=np.int64)
+                side = lft if lft is not None else rgt
+                d = np.full(n_rows, min(max(0, round(want)), int(cap[side])), dtype=np.int64)
                 if lft is not None:
                     a_r[b] = d
                 else:
@@ -381,6 +393,9 @@ def pwm2d_bars(
             carry = (dark[b] + carry - got_dark) if diffuse else 0.0
     rows: list[list[tuple[int, int]]] = []
     for j in range(n_rows):
+        if only_rows is not None and not only_rows[j]:
+            rows.append([])  # not assembled (a strip): the caller drops this row
+            continue
         clear: list[tuple[int, int]] = []
         for i in range(n):
             a0, pi = int(cell_grid[i]), int(p[i])
@@ -458,7 +473,7 @@ def _grey_diffuse(t: np.ndarray, process: ProcessProfile) -> np.ndarray:
 
 
 def _band_art(
-    mask, params, geometry, process, stats: HalftoneStats, x_off: np.ndarray
+    mask, params, geometry, process, stats: HalftoneStats, x_off: np.ndarray, strip_rows=None
 ) -> list[MaskArt]:
     """Art of every band; detector k's art starts at mask-local x = -W/2 + x_off[k] (the
     square's edge moved onto the sheet's addressable grid) and lies on that grid."""
@@ -504,14 +519,20 @@ def _band_art(
                     continue
                 # rows stay >= row_m after their edges are snapped to the grid (<= 1 step)
                 n_rows = max(1, math.floor((y1 - y0) / (process.row_m + g) + 1e-9))
-                rows, adj, ndash = pwm2d_bars(fills[r], cell_grid, process, n_rows)
+                keep = np.ones(n_rows + 1, dtype=bool)
+                if strip_rows is not None and n_rows > 2 * strip_rows:
+                    keep[strip_rows : n_rows - strip_rows] = False
+                rows, adj, ndash = pwm2d_bars(fills[r], cell_grid, process, n_rows, keep)
                 stats.cells += ncell * n_rows
                 stats.adjusted += adj
                 stats.dashed += ndash
                 ye = np.linspace(y0, y1, n_rows + 1)
                 j0 = 0
                 for j in range(1, n_rows + 1):  # rows with the same art are one BandArt
-                    if j < n_rows and rows[j] == rows[j0]:
+                    if j < n_rows and keep[j] == keep[j0] and (rows[j] == rows[j0]):
+                        continue
+                    if not keep[j0]:
+                        j0 = j
                         continue
                     e, grey, tp = _intervals_to_profile(
                         rows[j0], total, g, -half + x_off[k], process
@@ -617,8 +638,16 @@ def build_layout(
     *,
     title: str = "",
     source: str = "",
+    version: str | None = None,
+    strip_rows: int | None = None,
 ) -> Layout:
-    """The sheet for a mask set on a process (see the module docstring)."""
+    """The sheet for a mask set on a process (see the module docstring).
+
+    ``version``: the project version printed in the text block (default: this one; an
+    artwork is rebuilt with the version it was made with). ``strip_rows`` (pwm2d only): keep
+    only the first and last ``strip_rows`` halftone rows of each band, exactly as in the full
+    sheet (the dash schedule is that of the whole band); a representative strip for property
+    tests of the halftone, not printable artwork."""
     mask = Mask(params, learnable=False)
     w_mm = geometry.mask_side_m * MM_PER_M
     d_mm = geometry.pitch_m * MM_PER_M
@@ -640,7 +669,7 @@ def build_layout(
         px = geometry.photodiode_xy_m[k, 0]
         edge = origin[0] + sgn * (px - geometry.mask_side_m / 2) * MM_PER_M
         x_off[k] = sgn * (_snap(edge, g_mm) - edge) / MM_PER_M
-    masks = _band_art(mask, params, geometry, process, stats, x_off)
+    masks = _band_art(mask, params, geometry, process, stats, x_off, strip_rows)
     lay = Layout(
         width_mm=round(width, 6),
         height_mm=round(height, 6),
@@ -744,7 +773,7 @@ def build_layout(
         lay.rects.append(Rect(xa, sb_y, xa + 0.1, sb_y + 1.2, 0.0, "mark"))
     lay.texts.append(Text(sb_x0 + 10.0 + 1.0, sb_y, 1.6, "10 mm", "start"))
     # ---- text block
-    version = _project_version()
+    version = version or _project_version()
     lines = [
         f"minimalist-vio mask set, project version {version}",
         describe_params(params),

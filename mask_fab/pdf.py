@@ -5,10 +5,12 @@ user space to millimetres once (``cm``) and then draws in sheet mm (y up, as the
 Fills are DeviceGray; text uses the standard Helvetica font (no embedding needed, WinAnsi);
 PDF string delimiters and backslashes are escaped and characters outside Latin-1 replaced.
 The content stream is Flate-compressed; the cross-reference table has exact byte offsets.
+The Info dictionary's ``/MaskFab`` string holds the design as JSON (``mask_fab.artwork``).
 """
 
 from __future__ import annotations
 
+import json
 import zlib
 
 from .layout import Layout
@@ -44,7 +46,7 @@ def _text_width_mm(text: str, size: float) -> float:
 
 
 def render_pdf(layout: Layout) -> bytes:
-    c = [f"{_n(PT_PER_MM)} 0 0 {_n(PT_PER_MM)} 0 0 cm"]
+    c = [f"{PT_PER_MM:.12f} 0 0 {PT_PER_MM:.12f} 0 0 cm"]  # exact scale: 1 ppm is 0.1 um
     last_grey = None
     for r in layout.rects:
         if r.grey != last_grey:
@@ -71,6 +73,8 @@ def render_pdf(layout: Layout) -> bytes:
     w_pt = layout.width_mm * PT_PER_MM
     h_pt = layout.height_mm * PT_PER_MM
     title = layout.metadata.get("title") or "minimalist-vio mask set"
+    # the design, for check-mask to rebuild and compare the artwork (ASCII JSON)
+    meta = json.dumps({"mask_fab": layout.metadata}, sort_keys=True, default=str)
     objs = [
         b"<< /Type /Catalog /Pages 2 0 R >>",
         b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
@@ -84,7 +88,8 @@ def render_pdf(layout: Layout) -> bytes:
         + b"\nendstream",
         (
             f"<< /Title {pdf_string(title)} /Producer (minimalist-vio mask_fab) "
-            f"/Subject {pdf_string(' | '.join(layout.metadata.get('lines', [])))} >>"
+            f"/Subject {pdf_string(' | '.join(layout.metadata.get('lines', [])))} "
+            f"/MaskFab {pdf_string(meta)} >>"
         ).encode("latin-1"),
     ]
     buf = bytearray(b"%PDF-1.4\n%\xe2\xe3\xcf\xd3\n")
