@@ -645,28 +645,36 @@ def read_gds(path: Path, data: bytes) -> Artwork:
     for lb in cell.labels:
         if lb.layer == LAYER_META and lb.text.startswith(META_PREFIX):
             i, _, body = lb.text[len(META_PREFIX) :].partition(":")
-            chunks[int(i)] = body
+            if i.isdigit():
+                chunks[int(i)] = body
     meta = _metadata(path, "".join(chunks[i] for i in sorted(chunks)) if chunks else None)
     rects, hints, shapes = [], [], []
     sheet = None
     s = 1e-3  # um -> mm
+    mask_pts = []
     for p in cell.polygons:
         pts = p.points * s
         if p.layer == LAYER_OUTLINE:
             sheet = (pts[:, 0].max() - pts[:, 0].min(), pts[:, 1].max() - pts[:, 1].min())
-            continue
-        box = _box_or_none(pts, 1e-7) if len(pts) == 4 else None
-        if p.layer == LAYER_MASK:
-            if box is None:
+        elif p.layer == LAYER_MASK:
+            if len(pts) != 4:
                 raise _bad(
                     path,
-                    f"a layer-{LAYER_MASK} polygon with {len(pts)} vertices "
-                    "(only rectangles are read as mask art)",
+                    f"a layer-{LAYER_MASK} polygon with {len(pts)} vertices (only rectangles "
+                    "are read as mask art)",
                 )
-            rects.append([*box, 0.0])
-            hints.append(True)
+            mask_pts.append(pts)
         else:
             shapes.append(_bbox(pts))
+    if mask_pts:  # (n, 4, 2): axis-aligned when every corner shares x or y with the next
+        q = np.stack(mask_pts)
+        nx = np.roll(q, -1, axis=1)
+        same = (np.abs(q - nx) < 1e-7).any(axis=2).all(axis=1)
+        if not same.all():
+            raise _bad(path, f"a rotated layer-{LAYER_MASK} polygon at {q[~same][0].tolist()} mm")
+        lo, hi = q.min(axis=1), q.max(axis=1)
+        rects = np.concatenate([lo, hi, np.zeros((len(q), 1))], axis=1)
+        hints = [True] * len(q)
     for fp in list(cell.paths):
         for p in fp.to_polygons():
             shapes.append(_bbox(p.points * s))
