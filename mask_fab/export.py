@@ -59,7 +59,7 @@ def design_from_metadata(meta: dict, path: str | Path) -> Design:
     return Design(params, geo, str(meta.get("source") or path), proc)
 
 
-def read_svg_design(path: Path) -> Design:
+def read_artwork_design(path: Path) -> Design:
     """The design embedded in an artwork file this package exported (SVG, PDF or GDSII)."""
     from .artwork import read_artwork
 
@@ -86,7 +86,7 @@ def load_design(
         if p.is_dir():
             return load_design(run=p, h_nom_m=h_nom_m)
         if p.suffix.lower() in (".svg", ".pdf", ".gds"):
-            d = read_svg_design(p)
+            d = read_artwork_design(p)
             mp, geo, proc, source = d.params, d.geometry, d.process, d.source
         else:
             mp = MaskParams.load(p)
