@@ -263,3 +263,19 @@ def test_can_make_states_why_film10k_cannot_and_film20k_can():
         )
         is None
     )
+
+
+@pytest.mark.parametrize(
+    "fmt,why",
+    [
+        ("svg", "not well-formed"),
+        ("pdf", "truncated PDF"),
+        ("gds", "GDSII stream damaged or truncated"),
+    ],
+)
+def test_real_artwork_cut_in_half_is_refused_with_the_file_named(tmp_path, strip, fmt, why):
+    p = tmp_path / f"half.{fmt}"
+    write_artwork(strip, p, fmt)
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    with pytest.raises(ArtworkError, match=rf"cannot read artwork '{re.escape(str(p))}': {why}"):
+        read_artwork(p)
