@@ -332,9 +332,9 @@ def test_export_mask_run_prints_the_runs_masks_with_its_decoder(run_dir, tmp_pat
     text = capsys.readouterr().out
     assert rc == 0 and out.exists()
     assert "speed RMSE" in text and f"TCN of {run_dir}" in text
-    from mask_fab.export import read_svg_design
+    from mask_fab.export import read_artwork_design
 
-    d = read_svg_design(out)
+    d = read_artwork_design(out)
     assert d.params.xi0 == pytest.approx(XI0) and d.params.sigma == pytest.approx(SIGMA)
     assert d.geometry.h_nom_m == 0.05  # the run's geometry, with the override
     # --run decodes with the run's own TCN: another decoder is refused, by name
