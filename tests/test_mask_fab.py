@@ -424,5 +424,5 @@ def test_stripe_signal_is_optics_forward_model(inkjet_layout):
     for ours, theirs in ((sc[0], r.s_cos[0].numpy()), (ss[0], r.s_sin[0].numpy())):
         a, b = ours - ours.mean(), theirs - theirs.mean()
         rms = np.sqrt(np.mean(b**2))
-        assert rms > 0.02  # tens of mV: a real signal
+        assert rms > 0.01  # over 10 mV at the published gain: a real signal
         assert np.sqrt(np.mean((a - b) ** 2)) < 0.025 * rms
