@@ -49,16 +49,13 @@ def load_geometry_table(path: Path) -> SensorGeometry | None:
 class TrainedDesign:
     """A trained run as the mask tools need it: its masks and geometry, and its decoder for
     the Monte Carlo speed RMSE (``decoder(s_cos, s_sin, fs_hz) -> speed``, windows of
-    ``window_samples`` at 1 kHz). Built by the command line from codesign's run loader."""
+    ``window_samples`` at 1 kHz). Built by :func:`mvio.runs.trained_design` from codesign's
+    run loader."""
 
     design: Design
     decoder: Callable[[np.ndarray, np.ndarray, float], np.ndarray]
     decoder_name: str
     window_samples: int
-
-
-RunLoader = Callable[[Path], TrainedDesign]
-"""``load(run_dir) -> TrainedDesign``; raises ValueError naming the bad file."""
 
 
 def read_svg_design(path: Path) -> Design:

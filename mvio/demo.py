@@ -7,7 +7,7 @@ Steps (each writes under ``OUT/<step>/`` and a completion record ``OUT/steps/<st
 2. ``codesign``: the co-design loop on the ``quick`` config (Learned Gabor), with the Fixed
    Gabor and analytical-decoder baselines on the same data -- :func:`codesign.ablate.ablate`;
 3. ``odometry``: planar odometry on synthetic indoor/outdoor trajectories over held-out
-   textures, against the encoder baselines -- :func:`codesign.evaluate.run_evaluation`;
+   textures, against the encoder baselines -- :func:`mvio.evaluation.run_evaluation`;
 4. ``masks``: the learned masks as print-ready SVG and PDF for the ``inkjet`` and
    ``film-20k`` processes, with their check reports -- :mod:`mask_fab`;
 5. ``OUT/report.md`` and ``OUT/report.html``: every table and figure, each number read from
@@ -141,7 +141,7 @@ def _calibration(out: Path, sc: DemoScale, log) -> dict:
 def _codesign_config(sc: DemoScale):
     import dataclasses
 
-    from .config import load_config
+    from codesign.config import load_config
 
     cfg = load_config(_config_path("quick"))
     cfg = dataclasses.replace(cfg, scale=cfg.scale * sc.train_scale)
@@ -158,7 +158,7 @@ def _config_path(name: str) -> Path:
 
 
 def _codesign(out: Path, sc: DemoScale, log) -> dict:
-    from .ablate import ablate
+    from codesign.ablate import ablate
 
     cfg = _codesign_config(sc)
     res = ablate(
@@ -173,7 +173,7 @@ def _codesign(out: Path, sc: DemoScale, log) -> dict:
 
 
 def _odometry(out: Path, sc: DemoScale, log) -> dict:
-    from .evaluate import EvalConfig, resolve_run, run_evaluation
+    from .evaluation import EvalConfig, resolve_run, run_evaluation
 
     run = out / "codesign" / "learned_gabor"
     cfg = EvalConfig.from_scale(sc.eval_scale, **sc.eval_overrides)
@@ -191,9 +191,9 @@ def _masks(out: Path, sc: DemoScale, log) -> dict:
     from mask_fab.checks import CheckSettings, run_checks
     from mask_fab.export import make_layout, resolve_process, write_artwork
 
-    from .cli import mask_fab_run
+    from .runs import trained_design
 
-    trained = mask_fab_run(out / "codesign" / "learned_gabor")  # codesign.run.load_run
+    trained = trained_design(out / "codesign" / "learned_gabor")
     design = trained.design
     files, reports = {}, {}
     for proc_name in ("inkjet", "film-20k"):

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codesign.analytic import AnalyticalDecoder
 from odometry import baselines as bl
 from odometry.decoder import SpeedDecoder
 from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
@@ -48,8 +49,6 @@ from odometry.signal_proc import (
 from optics.geometry import SensorGeometry
 from optics.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from optics.trajectory import Trajectory
-
-from .analytic import AnalyticalDecoder
 
 FLOW_RESOLUTIONS: tuple[int, ...] = (256, 128, 64, 32, 16, 8, 4, 2)
 OURS_MEAS_PER_S = 4 * 1000
@@ -97,9 +96,8 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
     Raises:
         EvaluationError: the folder cannot be loaded (the message names the file).
     """
+    from codesign.run import RunLoadError, load_run, mask_params_sha256
     from optics.masks import FIXED_GABOR, Mask
-
-    from .run import RunLoadError, load_run, mask_params_sha256
 
     if str(run) == "analytical":
         dec = AnalyticalDecoder()
@@ -131,9 +129,8 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
 
 def _run_test_textures(cfg) -> tuple:
     """The test split of the textures the run was trained with (its resolved config)."""
+    from codesign.data import load_textures
     from optics.textures import split_textures
-
-    from .data import load_textures
 
     cfg = cfg.resolved()
     return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.seed).test)
@@ -349,7 +346,7 @@ def with_static_start(traj: Trajectory, static_s: float) -> Trajectory:
 
 
 def make_trajectory(spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float) -> Trajectory:
-    from .synth import SynthSettings, synth_trajectory
+    from codesign.synth import SynthSettings, synth_trajectory
 
     s = SynthSettings(**{**spec.scenario.synth, "duration_s": cfg.duration_s, "h_nom_m": h_nom_m})
     return with_static_start(synth_trajectory(s, seed=spec.seed), spec.scenario.static_s)
@@ -749,7 +746,7 @@ def run_evaluation(
     """Evaluate the suite into ``out_dir``: tables, plots, TUM files, summary.json."""
     from tqdm import tqdm
 
-    from .run import mask_summary
+    from codesign.run import mask_summary
 
     out = Path(out_dir)
     (out / "cache").mkdir(parents=True, exist_ok=True)

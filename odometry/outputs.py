@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 from io import BytesIO
 from pathlib import Path
 
-from optics.io import atomic_write_bytes, atomic_write_text
+from optics.io import atomic_write_bytes, atomic_write_text, locks_output_dir
 
 from .decoder import SpeedDecoder
 from .fusion import pose_at
@@ -144,6 +144,7 @@ def plot_speed(result: OdometryResult, ref, path: Path, title: str) -> Path:
     return _write_png(fig, path)
 
 
+@locks_output_dir("out_dir")
 def odometry_to_folder(
     log_path: str | Path,
     decoder: SpeedDecoder,
@@ -153,7 +154,8 @@ def odometry_to_folder(
     static_s: float | None = None,
     decoder_name: str = "decoder",
 ) -> OdometryOutputs:
-    """Run the pipeline on the log at ``log_path`` and write the folder (module docstring).
+    """Run the pipeline on the log at ``log_path`` and write the folder (module docstring),
+    with ``out_dir`` locked against a second process (:func:`optics.io.lock_output_dir`).
 
     The trajectory starts at the reference pose at the gyro's first timestamp when the log
     has reference poses (so the unaligned ATE is meaningful), else at (0, 0, 0).

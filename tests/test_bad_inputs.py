@@ -22,8 +22,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from codesign.cli import is_input_error, main
 from codesign.train import load_checkpoint
+from mvio.cli import is_input_error, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -247,12 +247,12 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     assert is_input_error(ConfigError("bad")) and is_input_error(OutputInUseError("busy"))
     assert is_input_error(FileNotFoundError(2, "No such file", "x.toml"))
 
-    import optics.cli
+    import mvio.cli.simulate
 
     def boom(args):
         raise KeyError("a genuine bug")
 
-    monkeypatch.setattr(optics.cli, "run_simulate", boom)
+    monkeypatch.setattr(mvio.cli.simulate, "run_simulate", boom)
     with pytest.raises(KeyError, match="genuine bug"):
         main(["simulate", "--out", "unused.npz"])
 
@@ -293,6 +293,7 @@ LOCKED_JOBS = {
     "train": ["train", "--config", "tiny", "--out", "{o}", "--no-progress"],
     "ablate": ["ablate", "--config", "tiny", "--out", "{o}", "--no-progress"],
     "evaluate": ["evaluate", "--run", "analytical", "--out", "{o}", "--no-progress"],
+    "odometry": ["odometry", "--run", "analytical", "--log", "{o}/no.npz", "--out", "{o}"],
     "calibrate": ["calibrate", "--out", "{o}", "--scale", "tiny", "--quiet"],
     "render": ["render", "--pose", "0,0,0,0.06", "--out", "{o}", "--spp", "32"],
     "demo": ["demo", "--out", "{o}", "--scale", "smoke", "--fresh"],

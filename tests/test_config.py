@@ -122,7 +122,7 @@ def test_calibration_lands_in_the_config_and_its_file():
 
 
 def test_train_cli_names_a_missing_calibration(tmp_path, capsys):
-    from codesign.cli import main
+    from mvio.cli import main
 
     rc = main(
         ["train", "--config", "quick", "--out", str(tmp_path / "run"), "--calibration", "nope.toml"]

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from codesign.demo import STEPS, run_demo
+from mvio.demo import STEPS, run_demo
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from codesign import evaluate as ev
-from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
+from mvio import evaluation as ev
+from mvio.evaluation import EvalConfig, resolve_run, run_evaluation
 from odometry.metrics import read_tum
 
 
@@ -129,7 +129,7 @@ def test_interrupted_trajectory_resumes_from_its_predictions(tmp_path, monkeypat
 
 
 def test_cli_evaluate_with_the_simulator(tmp_path):
-    from codesign import eval_cli
+    from mvio.cli import evaluate as eval_cli
 
     parser = argparse.ArgumentParser(prog="mvio")
     sub = parser.add_subparsers(dest="command")

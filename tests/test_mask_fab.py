@@ -14,7 +14,6 @@ import gdstk
 import numpy as np
 import pytest
 
-from mask_fab import cli as mf_cli
 from mask_fab.checks import CheckSettings, check_min_features, run_checks
 from mask_fab.export import load_design, make_layout, write_artwork
 from mask_fab.gds import LAYER_MASK
@@ -30,6 +29,7 @@ from mask_fab.process import (
 )
 from mask_fab.signal import Perturbation, freq_phase
 from mask_fab.svg import render_svg
+from mvio.cli import check_mask, export_mask
 from optics import MaskParams, SensorGeometry
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
@@ -331,7 +331,8 @@ def test_gds_polygons_match_svg_geometry(tmp_path, film_layout):
 def _mvio(argv):
     parser = argparse.ArgumentParser(prog="mvio")
     sub = parser.add_subparsers(dest="command", required=True)
-    mf_cli.register(sub)
+    check_mask.register(sub)
+    export_mask.register(sub)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from codesign.analytic import AnalyticalDecoder
-from codesign.cli import main
+from mvio.cli import main
 from odometry.fusion import integrate_unicycle, pose_at
 from odometry.logs import RecordingLog, load_log, save_log
 from odometry.metrics import evaluate_pair, read_tum

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from codesign.cli import main
+from mvio.cli import main
 
 
 def test_simulate_builtin_and_image_file(tmp_path):

@@ -1,4 +1,4 @@
-from codesign.report_html import markdown_to_html
+from mvio.report_html import markdown_to_html
 
 
 def test_tables_images_and_escaping():

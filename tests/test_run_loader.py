@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 import torch
 
-from codesign import evaluate as ev
-from codesign.cli import main as mvio
 from codesign.config import load_config
-from codesign.evaluate import EvalConfig, resolve_run, run_evaluation
 from codesign.run import RunLoadError, fab_speed_decoder, load_run, mask_params_sha256
 from codesign.tcn import TCN
 from codesign.train import CheckpointError, build_mask, load_checkpoint, save_checkpoint
+from mvio import evaluation as ev
+from mvio.cli import main as mvio
+from mvio.evaluation import EvalConfig, resolve_run, run_evaluation
 from odometry.signal_proc import GateSettings
 from optics.io import atomic_write_text
 from optics.masks import FIXED_GABOR, MaskParams
@@ -340,16 +340,3 @@ def test_export_mask_run_prints_the_runs_masks_with_its_decoder(run_dir, tmp_pat
     # --run decodes with the run's own TCN: another decoder is refused, by name
     rc = mvio([*argv, "--decoder", "analytic"])
     assert rc == 2 and "--decoder" in capsys.readouterr().err
-
-
-def test_mask_fab_alone_has_no_run_loader(run_dir):
-    # mask_fab does not import codesign: without the loader mvio passes in, --run is refused
-    import argparse
-
-    from mask_fab import cli as mf_cli
-
-    parser = argparse.ArgumentParser(prog="mvio")
-    mf_cli.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["check-mask", "--run", str(run_dir)])
-    with pytest.raises(ValueError, match="trained-run loader"):
-        args.func(args)

@@ -97,7 +97,7 @@ def test_undulating_tilted_ground_renders_and_differs():
 def test_cli_render_trajectory_writes_signals_views_and_metadata(tmp_path):
     import tomllib
 
-    from codesign.cli import main
+    from mvio.cli import main
     from optics.trajectory import straight_run
     from scenes.outputs import read_exr
 

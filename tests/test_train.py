@@ -117,7 +117,7 @@ def test_resume_after_interruption_is_bit_identical(run, cfg, tmp_path):
 
 
 def test_cli_train_resume(tmp_path):
-    from codesign.cli import main
+    from mvio.cli import main
 
     out = tmp_path / "cli"
     assert (
@@ -151,7 +151,7 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
         "--standalone",
         "--nproc_per_node=2",
         "-m",
-        "codesign.cli",
+        "mvio.cli",
         "train",
         "--config",
         "tiny",

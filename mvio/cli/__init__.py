@@ -1,8 +1,9 @@
 """The ``mvio`` command line: one subcommand per job, each a thin layer over library code.
 
-Each package contributes its subcommands through a module with a
-``register(subparsers) -> None`` function; the modules are listed in ``SUBCOMMAND_MODULES``.
-Every subcommand writes only under the output path it is given.
+One module of this package per subcommand (listed in ``SUBCOMMAND_MODULES``), each with a
+``register(subparsers) -> None`` that builds its parser and a function that checks the
+arguments and calls one library function. Every subcommand writes only under the output
+path it is given.
 """
 
 from __future__ import annotations
@@ -13,15 +14,18 @@ import sys
 from pathlib import Path
 
 SUBCOMMAND_MODULES = (
-    "optics.cli",
-    "mask_fab.cli",
-    "codesign.eval_cli",
-    "codesign.odometry_cli",
-    "codesign.train_cli",
-    "scenes.cli",
-    "codesign.demo_cli",
-    "scenes.calibration_cli",
+    "simulate",
+    "export_mask",
+    "check_mask",
+    "evaluate",
+    "odometry",
+    "train",
+    "ablate",
+    "render",
+    "demo",
+    "calibrate",
 )
+"""The subcommand modules of this package, in the order ``mvio --help`` lists them."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,36 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMAND_MODULES:
-        mod = importlib.import_module(name)
-        if name in RUN_LOADER_USERS:
-            mod.register(sub, load_run=mask_fab_run)
-        else:
-            mod.register(sub)
+        importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
 
-RUN_LOADER_USERS = ("mask_fab.cli",)
-"""Subcommand modules of packages that cannot import codesign: given its run loader."""
-
-
-def mask_fab_run(run_dir):
-    """A trained run for ``mvio check-mask/export-mask --run``
-    (:class:`mask_fab.export.TrainedDesign`, from :func:`codesign.run.load_run`)."""
-    from mask_fab.export import Design, TrainedDesign
-
-    from .run import MASK_FILE, fab_speed_decoder, load_run
-
-    r = load_run(run_dir)
-    return TrainedDesign(
-        design=Design(r.masks, r.geometry, str(r.run_dir / MASK_FILE)),
-        decoder=fab_speed_decoder(r.decoder),
-        decoder_name=f"TCN of {r.name} (checkpoint sha256 {r.checkpoint_sha256[:12]})",
-        window_samples=int(r.decoder.window_samples),
-    )
-
-
-OUR_PACKAGES = ("optics", "codesign", "scenes", "mask_fab", "odometry")
-_ROOT = Path(__file__).resolve().parent.parent
+OUR_PACKAGES = ("optics", "codesign", "scenes", "mask_fab", "odometry", "mvio")
+_ROOT = Path(__file__).resolve().parents[2]
 
 
 def _ours(path: str) -> bool:

@@ -8,9 +8,8 @@ import time
 from pathlib import Path
 
 from optics.cliargs import positive_float
-
-from .calibrate.pipeline import SCALES
-from .calibrate.renders import LIGHTS
+from scenes.calibrate.pipeline import SCALES
+from scenes.calibrate.renders import LIGHTS
 
 
 def register(sub) -> None:
@@ -59,8 +58,7 @@ def register(sub) -> None:
 def _run(args: argparse.Namespace) -> int:
     from optics.geometry import SensorGeometry
     from optics.masks import FIXED_GABOR, MaskParams
-
-    from .calibrate import run_calibration
+    from scenes.calibrate import run_calibration
 
     lights = tuple(s.strip() for s in args.lights.split(",") if s.strip())
     params = MaskParams.load(args.mask_params) if args.mask_params else FIXED_GABOR

@@ -1,28 +1,25 @@
-"""``mvio export-mask`` and ``mvio check-mask`` (thin layer over :mod:`mask_fab.export`)."""
+"""``mvio check-mask`` (thin layer over :mod:`mask_fab.checks`), and the flags and design
+resolution it shares with ``mvio export-mask``."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import replace
 from pathlib import Path
 
-from optics.cliargs import positive_float, positive_int
-
-from .checks import CheckSettings
-from .export import (
-    FORMATS,
+from mask_fab.checks import CheckSettings
+from mask_fab.export import (
     Design,
-    RunLoader,
     TrainedDesign,
-    export_mask,
-    format_for,
     load_decoder,
     load_design,
     make_layout,
     resolve_process,
 )
-from .process import PRINT_SIDES, shipped_processes
+from mask_fab.process import PRINT_SIDES, shipped_processes
+from optics.cliargs import positive_float, positive_int
+
+from ..runs import trained_design
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -46,21 +43,15 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _trained(args) -> TrainedDesign | None:
-    """The run of ``--run`` through the loader the command line registered (None without
-    ``--run``)."""
+    """The run of ``--run`` (:func:`mvio.runs.trained_design`; None without ``--run``)."""
     if not args.run:
         return None
-    if args.load_run is None:
-        raise ValueError(
-            f"{args.command} --run needs the trained-run loader of the mvio command line "
-            "(register(subparsers, load_run=...))"
-        )
     if args.decoder:
         raise ValueError(
             f"--run {args.run!r} decodes with the run's own TCN; --decoder {args.decoder!r} "
             "would replace it: give one of them"
         )
-    tr = args.load_run(Path(args.run))
+    tr = trained_design(Path(args.run))
     if args.h_nom_m is not None:
         d = tr.design
         geo = d.geometry.replace(h_nom_m=float(args.h_nom_m))
@@ -84,29 +75,6 @@ def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettin
     )
 
 
-def _export(args) -> int:
-    fmt = format_for(args.out, args.format)
-    trained = _trained(args)
-    if trained is not None:
-        design = trained.design
-    else:
-        design = load_design(params=args.params, h_nom_m=args.h_nom_m)
-    proc = resolve_process(args.process, design, args.print_side)
-    settings = _settings(args, make_layout(design, proc), trained)
-    report, path = export_mask(
-        design, proc, args.out, fmt, settings=settings, force=args.force, title=args.title or ""
-    )
-    print(report.text())
-    if path is None:
-        print(
-            "export-mask: hard rule(s) failed, no artwork written (use --force to write anyway)",
-            file=sys.stderr,
-        )
-        return 1
-    print(f"wrote {path}" + ("" if report.ok else " (forced despite failures)"))
-    return 0 if report.ok else 1
-
-
 def _check(args) -> int:
     if (args.file is None) == (args.run is None):
         raise ValueError("check-mask: give exactly one of FILE or --run RUN")
@@ -117,37 +85,14 @@ def _check(args) -> int:
         design = load_design(params=args.file, h_nom_m=args.h_nom_m)
     proc = resolve_process(args.process, design, args.print_side)
     layout = make_layout(design, proc)
-    from .checks import run_checks
+    from mask_fab.checks import run_checks
 
     report = run_checks(layout, _settings(args, layout, trained))
     print(report.text())
     return 0 if report.ok else 1
 
 
-def register(subparsers, *, load_run: RunLoader | None = None) -> None:
-    """Add ``export-mask`` and ``check-mask``. ``load_run`` reads a trained run folder for
-    ``--run`` (the mvio command line passes codesign's loader; this package cannot import
-    codesign)."""
-    e = subparsers.add_parser(
-        "export-mask",
-        help="print-ready mask artwork (SVG/PDF/GDSII) with fabrication checks",
-        description="Write the four masks at true size with marks and parameters, after the "
-        "fabrication checks (see docs/mask_fab.md). A failing hard rule writes nothing "
-        "unless --force; the exit code is then 1.",
-    )
-    src = e.add_mutually_exclusive_group(required=True)
-    src.add_argument(
-        "--run",
-        help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
-        "speed RMSE",
-    )
-    src.add_argument("--params", help="mask parameter TOML ([mask] table)")
-    e.add_argument("--format", choices=FORMATS, help="artwork format (default: from --out)")
-    e.add_argument("--out", required=True, help="artwork file to write")
-    e.add_argument("--title", help="free text printed in the text block")
-    e.add_argument("--force", action="store_true", help="write even if a hard rule fails")
-    _common(e)
-    e.set_defaults(func=_export, load_run=load_run)
+def register(subparsers) -> None:
     c = subparsers.add_parser(
         "check-mask",
         help="fabrication checks of a mask design on a process",
@@ -163,4 +108,4 @@ def register(subparsers, *, load_run: RunLoader | None = None) -> None:
         "speed RMSE",
     )
     _common(c)
-    c.set_defaults(func=_check, load_run=load_run)
+    c.set_defaults(func=_check)

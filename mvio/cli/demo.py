@@ -1,11 +1,11 @@
-"""``mvio demo``: the whole study on built-in data (thin layer over :mod:`codesign.demo`)."""
+"""``mvio demo``: the whole study on built-in data (thin layer over :mod:`mvio.demo`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from .demo import DEMO_SCALES, clean, run_demo
+from ..demo import DEMO_SCALES, clean, run_demo
 
 
 def register(sub) -> None:

@@ -90,7 +90,7 @@ def register(subparsers) -> None:
 def run_evaluate(args) -> int:
     from dataclasses import replace
 
-    from .evaluate import EvalConfig, resolve_run, run_evaluation
+    from ..evaluation import EvalConfig, resolve_run, run_evaluation
 
     over = dict(
         duration_s=args.duration_s,

@@ -57,7 +57,7 @@ def register(subparsers) -> None:
 def load_decoder(run: str, device: str):
     """The speed decoder of ``run`` (a run folder or ``analytical``): the one call into the
     trained-run loader."""
-    from .evaluate import resolve_run
+    from ..evaluation import resolve_run
 
     return resolve_run(run, device=device).decoder
 

@@ -22,9 +22,14 @@ from optics.io import atomic_write_text, dumps_toml
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.textures import DEFAULT_PIXEL_SIZE_M, TileMosaic, resolve_texture
 from optics.trajectory import Trajectory, load_trajectory
-
-from .config import TERRAINS, Daylight, Housing, Led, SceneConfig, Terrain
-from .outputs import DEFAULT_VOLTS_PER_W_M2, save_signals, signals_dict, write_exr, write_views
+from scenes.config import TERRAINS, Daylight, Housing, Led, SceneConfig, Terrain
+from scenes.outputs import (
+    DEFAULT_VOLTS_PER_W_M2,
+    save_signals,
+    signals_dict,
+    write_exr,
+    write_views,
+)
 
 MARGIN_M = 0.25  # ground meshed / rasterised around the poses
 
@@ -85,7 +90,7 @@ def register(sub) -> None:
 
 
 def _poses(args) -> tuple[Trajectory | None, list]:
-    from .scene import Pose
+    from scenes.scene import Pose
 
     if args.pose:
         return None, [Pose.parse(args.pose)]
@@ -127,8 +132,8 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .render import measure, render_trajectory, render_views, response_kernel
-    from .scene import SensorScene
+    from scenes.render import measure, render_trajectory, render_views, response_kernel
+    from scenes.scene import SensorScene
 
     if args.spp < 32:
         raise ValueError(f"--spp must be at least 32, got {args.spp}")

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .cliargs import finite_float, positive_float
-from .geometry import DETECTOR_NAMES, SensorGeometry
-from .io import save_npz_atomic
-from .masks import FIXED_GABOR, Mask, MaskParams
-from .simulator import PATHS, Electronics, OpticsSettings, simulate
-from .textures import DEFAULT_PIXEL_SIZE_M, TileMosaic, resolve_texture
-from .trajectory import load_trajectory, straight_run
+from optics.cliargs import finite_float, positive_float
+from optics.geometry import DETECTOR_NAMES, SensorGeometry
+from optics.io import save_npz_atomic
+from optics.masks import FIXED_GABOR, Mask, MaskParams
+from optics.simulator import PATHS, Electronics, OpticsSettings, simulate
+from optics.textures import DEFAULT_PIXEL_SIZE_M, TileMosaic, resolve_texture
+from optics.trajectory import load_trajectory, straight_run
 
 
 def register(sub) -> None:
@@ -86,7 +86,7 @@ def _device(name: str) -> torch.device:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    from .calibration import apply_calibration, calibrated_geometry
+    from optics.calibration import apply_calibration, calibrated_geometry
 
     geometry = calibrated_geometry(args.calibration, SensorGeometry(h_nom_m=args.h_nom))
     params = MaskParams.load(args.mask_params) if args.mask_params else FIXED_GABOR
@@ -131,7 +131,7 @@ def plot_signals(sig: dict, path: Path, title: str = "") -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write_bytes
+    from optics.io import atomic_write_bytes
 
     fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     for k, name in enumerate(DETECTOR_NAMES):

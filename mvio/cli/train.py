@@ -1,13 +1,13 @@
-"""``mvio train`` and ``mvio ablate``: thin command-line layers over codesign.train/ablate."""
+"""``mvio train``: a thin command-line layer over :func:`codesign.train.train`, and the
+config flags it shares with ``mvio ablate``."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from codesign.config import load_config, with_calibration
 from optics.cliargs import positive_float, positive_int
-
-from .config import load_config, with_calibration
 
 
 def _load(args) -> object:
@@ -79,9 +79,8 @@ def _resume_conflicts(args, stored) -> list[str]:
 
 
 def _train(args) -> int:
+    from codesign.train import CHECKPOINT, train
     from optics.io import lock_output_dir
-
-    from .train import CHECKPOINT, train
 
     out = args.out
     if not args.resume:
@@ -123,28 +122,6 @@ def _train(args) -> int:
     return 0
 
 
-def _ablate(args) -> int:
-    from .ablate import HEIGHT_RANGES, TABLES, ablate, ablation_markdown, height_markdown
-
-    tables = (
-        tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
-    )
-    variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
-    res = ablate(
-        _load(args),
-        args.out,
-        tables=tables,
-        variants=variants,
-        height_ranges=HEIGHT_RANGES,
-        progress=not args.no_progress,
-    )
-    if res.get("ablation"):
-        print(ablation_markdown(res))
-    if res.get("height"):
-        print(height_markdown(res))
-    return 0
-
-
 def register(sub) -> None:
     p = sub.add_parser(
         "train",
@@ -174,19 +151,3 @@ def register(sub) -> None:
         help="replace the metrics.json of a folder that holds no checkpoint",
     )
     p.set_defaults(func=_train)
-
-    a = sub.add_parser(
-        "ablate",
-        help="the paper's mask/component ablation and height tables",
-        description="Train and test Learned Gabor, Fixed Gabor, Freeform, No sine masks, No "
-        "Gaussian envelope and the analytical decoder on one data set, and the train x test "
-        "height-range table; writes ablation.md, height.md and results.json under --out.",
-    )
-    _common(a)
-    a.add_argument("--tables", help="comma-separated: ablation,height (default both)")
-    a.add_argument(
-        "--variants",
-        help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
-        "no_envelope,analytic",
-    )
-    a.set_defaults(func=_ablate)

@@ -1,0 +1,45 @@
+"""``mvio ablate``: a thin command-line layer over :func:`codesign.ablate.ablate`."""
+
+from __future__ import annotations
+
+from .train import _common, _load
+
+
+def _ablate(args) -> int:
+    from codesign.ablate import HEIGHT_RANGES, TABLES, ablate, ablation_markdown, height_markdown
+
+    tables = (
+        tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
+    )
+    variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
+    res = ablate(
+        _load(args),
+        args.out,
+        tables=tables,
+        variants=variants,
+        height_ranges=HEIGHT_RANGES,
+        progress=not args.no_progress,
+    )
+    if res.get("ablation"):
+        print(ablation_markdown(res))
+    if res.get("height"):
+        print(height_markdown(res))
+    return 0
+
+
+def register(sub) -> None:
+    a = sub.add_parser(
+        "ablate",
+        help="the paper's mask/component ablation and height tables",
+        description="Train and test Learned Gabor, Fixed Gabor, Freeform, No sine masks, No "
+        "Gaussian envelope and the analytical decoder on one data set, and the train x test "
+        "height-range table; writes ablation.md, height.md and results.json under --out.",
+    )
+    _common(a)
+    a.add_argument("--tables", help="comma-separated: ablation,height (default both)")
+    a.add_argument(
+        "--variants",
+        help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
+        "no_envelope,analytic",
+    )
+    a.set_defaults(func=_ablate)
