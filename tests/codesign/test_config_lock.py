@@ -10,7 +10,7 @@ import pytest
 
 from codesign.config import load_config
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def test_quick_config_is_locked():

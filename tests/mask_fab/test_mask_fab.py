@@ -373,7 +373,7 @@ def test_run_folder_geometry_and_h_nom_override(tmp_path, capsys):
     (run / "config.toml").unlink()
     assert load_design(run=run).geometry.h_nom_m == SensorGeometry().h_nom_m
     out = tmp_path / "m.pdf"
-    # (--run needs a trained run: tests/test_run_loader.py; here the folder's mask file)
+    # (--run needs a trained run: tests/codesign/test_run_loader.py; here the folder's mask file)
     mp = str(run / "mask_params.toml")
     argv = ["export-mask", "--params", mp, "--process", "inkjet", "--out", str(out)]
     assert _mvio([*argv, "--h-nom-m", "0.2", "--mc-samples", "2"]) == 0

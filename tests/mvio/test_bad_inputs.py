@@ -25,7 +25,7 @@ import torch
 from codesign.train import load_checkpoint
 from mvio.cli import is_input_error, main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
