@@ -45,9 +45,15 @@ def _imported_packages(tree: ast.AST) -> set[str]:
 
 
 def import_edges(root: Path = ROOT) -> dict[tuple[str, str], list[str]]:
-    """(importer, imported) -> the files of the importer that import it."""
+    """(importer, imported) -> the files of the importer that import it.
+
+    ``root`` holds the package folders (the repository; a test passes a fake tree). A
+    package missing from ``root`` has no files and so no edges.
+    """
     edges: dict[tuple[str, str], list[str]] = defaultdict(list)
     for pkg in PACKAGES:
+        if not (root / pkg).is_dir():
+            continue
         for path in sorted((root / pkg).rglob("*.py")):
             tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
             for dep in sorted(_imported_packages(tree) - {pkg}):
@@ -65,8 +71,10 @@ def violations(edges: dict[tuple[str, str], list[str]]) -> list[str]:
 
 
 def mermaid(edges: dict[tuple[str, str], list[str]]) -> str:
+    """The graph as a mermaid block: one arrow per edge, labelled with its file count."""
     lines = ["```mermaid", "graph BT"]
-    for (src, dst), files in sorted(edges.items(), key=lambda e: (PACKAGES.index(e[0][0]), e[0][1])):
+    order = sorted(edges.items(), key=lambda e: (PACKAGES.index(e[0][0]), e[0][1]))
+    for (src, dst), files in order:
         lines.append(f"    {src} -->|{len(files)}| {dst}")
     lines.append("```")
     return "\n".join(lines)
