@@ -1,14 +1,11 @@
-"""``mvio render``: Mitsuba/Dr.Jit renders of the four detector irradiances."""
+"""``mvio render``: Mitsuba/Dr.Jit renders of the four detector irradiances (a thin layer
+over :func:`scenes.render_folder.render_to_folder`)."""
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 from optics.cliargs import (
     finite_float,
@@ -17,21 +14,10 @@ from optics.cliargs import (
     positive_float,
     positive_int,
 )
-from optics.geometry import DETECTOR_NAMES, SensorGeometry
-from optics.io import atomic_write_text, dumps_toml
-from optics.masks import FIXED_GABOR, Mask, MaskParams
-from optics.textures import DEFAULT_PIXEL_SIZE_M, TileMosaic, resolve_texture
-from optics.trajectory import Trajectory, load_trajectory
+from optics.geometry import DETECTOR_NAMES
+from optics.textures import DEFAULT_PIXEL_SIZE_M
 from scenes.config import TERRAINS, Daylight, Housing, Led, SceneConfig, Terrain
-from scenes.outputs import (
-    DEFAULT_VOLTS_PER_W_M2,
-    save_signals,
-    signals_dict,
-    write_exr,
-    write_views,
-)
-
-MARGIN_M = 0.25  # ground meshed / rasterised around the poses
+from scenes.outputs import DEFAULT_VOLTS_PER_W_M2
 
 
 def register(sub) -> None:
@@ -89,61 +75,12 @@ def register(sub) -> None:
     p.set_defaults(func=run_render)
 
 
-def _poses(args) -> tuple[Trajectory | None, list]:
+def run_render(args: argparse.Namespace) -> int:
+    """``mvio render``: the flags as a :class:`scenes.render_folder.RenderJob`."""
+    from scenes.render_folder import RenderJob, render_to_folder
     from scenes.scene import Pose
 
-    if args.pose:
-        return None, [Pose.parse(args.pose)]
-    traj = load_trajectory(args.trajectory)
-    return traj, [Pose(traj.x_m[0], traj.y_m[0], traj.yaw_rad[0], traj.h_m[0])]
-
-
-def _extent(traj: Trajectory | None, pose) -> tuple[float, float, float, float]:
-    xs = np.array([pose.x_m]) if traj is None else traj.x_m
-    ys = np.array([pose.y_m]) if traj is None else traj.y_m
-    return (xs.min() - MARGIN_M, xs.max() + MARGIN_M, ys.min() - MARGIN_M, ys.max() + MARGIN_M)
-
-
-def _ground_texture(tex, extent):
-    """A single Texture; a folder becomes the mosaic rasterised around world (0, 0)."""
-    from optics.textures import Texture
-
-    if not isinstance(tex, list):
-        return tex
-    mosaic = TileMosaic(tex)
-    ps = mosaic.finest_pixel_m
-    half = max(abs(v) for v in extent)
-    n = int(math.ceil(2 * half / ps / 2) * 2)
-    if n > 8192:
-        raise ValueError(
-            f"a tiled ground of {n}x{n} px at {ps} m/px is too large to render; "
-            "use a coarser --texture-scale or a shorter trajectory"
-        )
-    img = mosaic.raster(-n / 2 * ps + ps / 2, -n / 2 * ps + ps / 2, n, n, ps)[::-1]
-    return Texture(np.ascontiguousarray(img), ps, name=mosaic.name)
-
-
-def run_render(args: argparse.Namespace) -> int:
-    """``mvio render`` with ``--out`` locked against a second process."""
-    from optics.io import lock_output_dir
-
-    with lock_output_dir(args.out):
-        return _render(args)
-
-
-def _render(args: argparse.Namespace) -> int:
-    from scenes.render import measure, render_trajectory, render_views, response_kernel
-    from scenes.scene import SensorScene
-
-    if args.spp < 32:
-        raise ValueError(f"--spp must be at least 32, got {args.spp}")
-    geometry = SensorGeometry(h_nom_m=args.h_nom)
-    params = MaskParams.load(args.mask_params) if args.mask_params else FIXED_GABOR
-    mask = Mask(params, learnable=False)
-    traj, first = _poses(args)
-    extent = _extent(traj, first[0])
-    ground = _ground_texture(resolve_texture(args.texture, args.texture_scale), extent)
-    config = SceneConfig(
+    scene = SceneConfig(
         housing=Housing(shield=args.shield, baffles=args.baffles),
         led=Led(on=args.led),
         daylight=Daylight(on=args.daylight),
@@ -157,66 +94,38 @@ def _render(args: argparse.Namespace) -> int:
         pitch_rad=args.pitch,
         roll_rad=args.roll,
     )
+    job = RenderJob(
+        out=args.out,
+        pose=Pose.parse(args.pose) if args.pose else None,
+        trajectory=args.trajectory,
+        scene=scene,
+        texture=args.texture,
+        texture_scale_m_per_px=args.texture_scale,
+        mask_params=args.mask_params,
+        h_nom_m=args.h_nom,
+        spp=args.spp,
+        seed=args.seed,
+        rate_hz=args.rate,
+        view_resolution=args.views,
+        kernels=args.kernels,
+        volts_per_w_m2=args.volts_per_w_m2,
+        variant=args.variant,
+    )
     if not (args.led or args.daylight):
         print(
             "mvio render: note: no light (--no-led --no-daylight): signals are 0", file=sys.stderr
         )
-    scene = SensorScene(
-        geometry, mask, ground, config, variant=args.variant, terrain_extent_m=extent
-    )
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    if traj is None:
-        m = measure(scene, first[0], args.spp, args.seed)
-        sig = signals_dict([0.0], m.irradiance[None], m.stderr[None], args.volts_per_w_m2)
-        crosstalk, per_step, spp = m.crosstalk, m.seconds, m.spp
-    else:
 
-        def progress(i, n):
-            if i == n or i % max(1, n // 10) == 0:
-                print(f"  step {i}/{n}", file=sys.stderr)
+    def progress(i, n):
+        if i == n or i % max(1, n // 10) == 0:
+            print(f"  step {i}/{n}", file=sys.stderr)
 
-        ts = render_trajectory(scene, traj, args.spp, args.seed, args.rate, progress)
-        sig = signals_dict(ts.t_s, ts.irradiance, ts.stderr, args.volts_per_w_m2)
-        crosstalk, per_step, spp = ts.crosstalk, ts.seconds_per_step, ts.spp
-    sig["crosstalk"] = crosstalk
-    save_signals(out / "signals.npz", sig)
-    written = [out / "signals.npz"]
-    if args.views > 0:
-        views = render_views(scene, first[0], args.views, spp=8, seed=args.seed)
-        written += write_views(out / "views", views, title=f"{ground.name}, {params.kind}")
-    if args.kernels:
-        for k, name in enumerate(DETECTOR_NAMES):
-            K, meta = response_kernel(
-                scene, first[0], k, spp=max(args.spp, 1 << 18), seed=args.seed
-            )
-            tag = name.replace("+", "p").replace("-", "m")
-            written.append(write_exr(out / "kernels" / f"kernel_{tag}.exr", K))
-        grid = {
-            k: v for k, v in meta.items() if k not in ("detector", "detector_name", "irradiance")
-        }
-    meta = {
-        "render": {
-            "spp": int(spp),
-            "seed": args.seed,
-            "seconds_total": time.perf_counter() - t0,
-            "seconds_per_step": per_step,
-            "steps": int(len(sig["t"])),
-            "volts_per_w_m2": args.volts_per_w_m2,
-            "crosstalk": {n: float(c) for n, c in zip(DETECTOR_NAMES, crosstalk)},
-        },
-        **scene.describe(),
-    }
-    if args.kernels:
-        meta["kernels"] = grid
-    atomic_write_text(out / "render.toml", dumps_toml(meta))
-    written.append(out / "render.toml")
-    e = sig["irradiance"].mean(0)
+    r = render_to_folder(job, progress)
     print(
-        f"rendered {len(sig['t'])} step(s) at {spp} spp ({per_step:.3g} s/step); mean irradiance "
-        + ", ".join(f"{n} {v:.4g}" for n, v in zip(DETECTOR_NAMES, e))
+        f"rendered {r.steps} step(s) at {r.spp} spp ({r.seconds_per_step:.3g} s/step); mean "
+        "irradiance "
+        + ", ".join(f"{n} {v:.4g}" for n, v in zip(DETECTOR_NAMES, r.mean_irradiance_w_m2))
         + " W/m^2"
     )
-    print(f"wrote {len(written)} files under {out}")
+    print(f"wrote {len(r.written)} files under {args.out}")
     return 0
