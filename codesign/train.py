@@ -33,6 +33,7 @@ import math
 import os
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -720,3 +721,40 @@ def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") 
     tcn = TCN(cfg.tcn)
     tcn.load_state_dict(ckpt["model"])
     return CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
+
+
+@locks_output_dir("out_dir")
+def resume_training(
+    out_dir: str | Path,
+    *,
+    refuse: Callable[[Config], list[str]] | None = None,
+    stop_after_steps: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> TrainResult | None:
+    """Continue the run in ``out_dir`` exactly, with its stored ``config.toml``.
+
+    ``refuse(stored)`` lists the caller's settings that would change the stored run (a
+    resume continues it exactly, so they are refused rather than ignored). Returns None,
+    training nothing, when the run is finished (``metrics.json``).
+
+    Raises:
+        ValueError: no checkpoint to resume, ``overwrite`` asked for, or settings refused.
+    """
+    from .config import load_config
+
+    out = Path(out_dir)
+    if (out / "metrics.json").exists():
+        return None
+    if not (out / CHECKPOINT).is_file():
+        raise ValueError(f"nothing to resume in {str(out)!r}: no {CHECKPOINT}")
+    if overwrite:
+        raise ValueError("--overwrite starts a new run: it cannot go with --resume")
+    stored = load_config(out / "config.toml")
+    bad = refuse(stored) if refuse is not None else []
+    if bad:
+        raise ValueError(
+            "train --resume continues the stored run exactly; these flags would change "
+            "it: " + "; ".join(bad) + " (start a new run in another folder instead)"
+        )
+    return train(stored, out, resume=True, progress=progress, stop_after_steps=stop_after_steps)

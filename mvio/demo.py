@@ -408,10 +408,15 @@ def _training_curve(out: Path) -> None:
 
 
 @locks_output_dir("out_dir")
-def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSummary:
-    """Run (or resume) the demo into ``out_dir`` and write its report."""
+def run_demo(
+    out_dir: str | Path, scale: str = "standard", log=print, fresh: bool = False
+) -> DemoSummary:
+    """Run (or resume) the demo into ``out_dir`` and write its report; ``fresh`` first
+    deletes a previous demo there (:func:`clean`, under the same lock)."""
     if scale not in DEMO_SCALES:
         raise ValueError(f"demo scale must be one of {sorted(DEMO_SCALES)}, got {scale!r}")
+    if fresh:
+        clean(out_dir)
     sc = DEMO_SCALES[scale]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -294,11 +294,35 @@ class EvalConfig:
             raise EvaluationError(f"signals must be 'simulator' or 'toy', got {self.signals!r}")
 
     @classmethod
-    def from_scale(cls, scale: str, **overrides) -> EvalConfig:
+    def from_scale(
+        cls,
+        scale: str,
+        n_trajectories: int | None = None,
+        max_sigma_m_s: float | None = None,
+        median_kernel: int | None = None,
+        **overrides,
+    ) -> EvalConfig:
+        """The preset ``scale`` with ``overrides`` (fields; None keeps the preset's).
+
+        ``n_trajectories`` (>= 1) replaces n_indoor and n_outdoor, split about 7:5 as in the
+        paper; ``max_sigma_m_s`` and ``median_kernel`` replace those of the gate.
+        """
         if scale not in SCALES:
             raise EvaluationError(f"scale must be one of {sorted(SCALES)}, got {scale!r}")
         kw = dict(SCALES[scale])
         kw.update({k: v for k, v in overrides.items() if v is not None})
+        if n_trajectories is not None:
+            n = int(n_trajectories)
+            if n < 1:
+                raise EvaluationError(f"--n-trajectories must be >= 1, got {n}")
+            n_in = max(1, round(n * 7 / 12)) if n > 1 else 1
+            kw.update(n_indoor=n_in, n_outdoor=n - n_in)
+        gate = kw.get("gate", GateSettings())
+        if max_sigma_m_s is not None:
+            gate = replace(gate, max_sigma_m_s=max_sigma_m_s)
+        if median_kernel is not None:
+            gate = replace(gate, median_kernel=median_kernel)
+        kw["gate"] = gate
         kw["rates"] = tuple(int(r) for r in kw["rates"])
         kw["flow_resolutions"] = tuple(int(r) for r in kw["flow_resolutions"])
         return cls(**kw)

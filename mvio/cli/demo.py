@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..demo import DEMO_SCALES, clean, run_demo
+from ..demo import DEMO_SCALES, run_demo
 
 
 def register(sub) -> None:
@@ -28,11 +28,6 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from optics.io import lock_output_dir
-
-    with lock_output_dir(args.out):  # --fresh deletes nothing under a running demo
-        if args.fresh:
-            clean(args.out)
-        s = run_demo(args.out, args.scale)
+    s = run_demo(args.out, args.scale, fresh=args.fresh)
     print(f"report: {s.report_md} ({s.seconds:.0f} s; reused: {', '.join(s.reused) or 'none'})")
     return 0

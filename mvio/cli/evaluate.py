@@ -88,11 +88,13 @@ def register(subparsers) -> None:
 
 
 def run_evaluate(args) -> int:
-    from dataclasses import replace
-
     from ..evaluation import EvalConfig, resolve_run, run_evaluation
 
-    over = dict(
+    cfg = EvalConfig.from_scale(
+        args.scale,
+        n_trajectories=args.n_trajectories,
+        max_sigma_m_s=args.max_sigma,
+        median_kernel=args.median,
         duration_s=args.duration_s,
         rates=args.rates,
         flow_resolutions=args.flow_resolutions,
@@ -101,19 +103,6 @@ def run_evaluate(args) -> int:
         seed=args.seed,
         signals=args.signals,
     )
-    if args.n_trajectories is not None:
-        n = int(args.n_trajectories)
-        if n < 1:
-            raise ValueError(f"--n-trajectories must be >= 1, got {n}")
-        n_in = max(1, round(n * 7 / 12)) if n > 1 else 1
-        over.update(n_indoor=n_in, n_outdoor=n - n_in)
-    cfg = EvalConfig.from_scale(args.scale, **over)
-    gate = cfg.gate
-    if args.max_sigma is not None:
-        gate = replace(gate, max_sigma_m_s=args.max_sigma)
-    if args.median is not None:
-        gate = replace(gate, median_kernel=args.median)
-    cfg = replace(cfg, gate=gate)
     run = resolve_run(args.run, device=args.device)
     summary = run_evaluation(cfg, run, args.out, progress=not args.no_progress)
     n = len(summary["trajectories"])

@@ -79,8 +79,7 @@ def _resume_conflicts(args, stored) -> list[str]:
 
 
 def _train(args) -> int:
-    from codesign.train import CHECKPOINT, train
-    from optics.io import lock_output_dir
+    from codesign.train import resume_training, train
 
     out = args.out
     if not args.resume:
@@ -95,28 +94,16 @@ def _train(args) -> int:
             overwrite=args.overwrite,
         )
     else:
-        with lock_output_dir(out):
-            if (out / "metrics.json").exists():
-                print(f"{out} is a finished run (metrics.json): nothing to resume")
-                return 0
-            if not (out / CHECKPOINT).is_file():
-                raise ValueError(f"nothing to resume in {str(out)!r}: no {CHECKPOINT}")
-            if args.overwrite:
-                raise ValueError("--overwrite starts a new run: it cannot go with --resume")
-            stored = load_config(out / "config.toml")
-            bad = _resume_conflicts(args, stored)
-            if bad:
-                raise ValueError(
-                    "train --resume continues the stored run exactly; these flags would change "
-                    "it: " + "; ".join(bad) + " (start a new run in another folder instead)"
-                )
-            res = train(
-                stored,
-                out,
-                resume=True,
-                progress=not args.no_progress,
-                stop_after_steps=args.stop_after,
-            )
+        res = resume_training(
+            out,
+            refuse=lambda stored: _resume_conflicts(args, stored),
+            stop_after_steps=args.stop_after,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
+        )
+        if res is None:
+            print(f"{out} is a finished run (metrics.json): nothing to resume")
+            return 0
     if res.metrics.get("test"):
         print(f"run folder: {res.out_dir}")
     return 0
