@@ -234,7 +234,7 @@ def _bilinear_wrap(img: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndar
     """(len(row), len(col)) bilinear samples of a periodic image at the pixel-centre
     coordinates row x col (a regular, axis-aligned grid): separable, rows then columns.
     Equal to ``ndimage.map_coordinates(img, meshgrid(row, col), order=1, mode="grid-wrap")``
-    (tests/test_optics_io.py compares them); in torch for its threads and fused lerp."""
+    (tests/optics/test_optics_io.py compares them); in torch for its threads and fused lerp."""
     h, w = img.shape
     src = torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32))
 
