@@ -1,6 +1,7 @@
 """Evaluation suite: analytical decoder, pipeline physics on ideal signals, resume, CLI."""
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -195,3 +196,18 @@ def test_table_cells_show_sample_spread_and_never_a_fake_zero():
     assert ev._mean_std([1.0, 2.0, 3.0]) == "2.00 ± 1.00"  # sample std (ddof 1)
     assert ev._mean_std([0.153]) == "0.15 (1 run)"
     assert ev._mean_std([None, float("nan")]) == "n/a"
+
+
+def test_from_scale_splits_trajectories_7_to_5_and_overrides_the_gate():
+    split = {
+        n: (c.n_indoor, c.n_outdoor)
+        for n in (1, 2, 5, 12)
+        for c in [EvalConfig.from_scale("tiny", n_trajectories=n)]
+    }
+    assert split == {1: (1, 0), 2: (1, 1), 5: (3, 2), 12: (7, 5)}
+    with pytest.raises(ev.EvaluationError, match="--n-trajectories must be >= 1, got 0"):
+        EvalConfig.from_scale("tiny", n_trajectories=0)
+    base = EvalConfig.from_scale("tiny")
+    c = EvalConfig.from_scale("tiny", max_sigma_m_s=0.2, median_kernel=5)
+    assert (c.gate.max_sigma_m_s, c.gate.median_kernel) == (0.2, 5)
+    assert c.gate == dataclasses.replace(base.gate, max_sigma_m_s=0.2, median_kernel=5)

@@ -120,3 +120,18 @@ def test_cli_render_trajectory_writes_signals_views_and_metadata(tmp_path):
     assert (out / "views" / "views.png").stat().st_size > 0
     meta = tomllib.loads((out / "render.toml").read_text())
     assert meta["render"]["steps"] == 4 and meta["scene"]["led"]["on"] is True
+
+
+def test_render_job_needs_exactly_one_of_pose_and_trajectory(tmp_path):
+    from scenes.render_folder import RenderJob, render_to_folder
+    from scenes.scene import Pose
+
+    traj = tmp_path / "t.csv"
+    traj.write_text("t,x,y,yaw,h\n0,0,0,0,0.06\n0.001,0.0002,0,0,0.06\n")
+    for pose, trajectory in ((None, None), (Pose(0.0, 0.0, 0.0, 0.06), traj)):
+        job = RenderJob(out=tmp_path / "out", pose=pose, trajectory=trajectory, spp=32)
+        with pytest.raises(ValueError, match="exactly one of a pose or a trajectory"):
+            render_to_folder(job)
+    with pytest.raises(ValueError, match="--spp must be at least 32, got 8"):
+        render_to_folder(RenderJob(out=tmp_path / "out", pose=Pose(0, 0, 0, 0.06), spp=8))
+    assert not (tmp_path / "out" / "signals.npz").exists()
