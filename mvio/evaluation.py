@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codesign.analytic import AnalyticalDecoder
 from odometry import baselines as bl
 from odometry.decoder import SpeedDecoder
 from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
@@ -48,8 +49,6 @@ from odometry.signal_proc import (
 from optics.geometry import SensorGeometry
 from optics.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from optics.trajectory import Trajectory
-
-from .analytic import AnalyticalDecoder
 
 FLOW_RESOLUTIONS: tuple[int, ...] = (256, 128, 64, 32, 16, 8, 4, 2)
 OURS_MEAS_PER_S = 4 * 1000
@@ -97,9 +96,8 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
     Raises:
         EvaluationError: the folder cannot be loaded (the message names the file).
     """
+    from codesign.run import RunLoadError, load_run, mask_params_sha256
     from optics.masks import FIXED_GABOR, Mask
-
-    from .run import RunLoadError, load_run, mask_params_sha256
 
     if str(run) == "analytical":
         dec = AnalyticalDecoder()
@@ -131,9 +129,8 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
 
 def _run_test_textures(cfg) -> tuple:
     """The test split of the textures the run was trained with (its resolved config)."""
+    from codesign.data import load_textures
     from optics.textures import split_textures
-
-    from .data import load_textures
 
     cfg = cfg.resolved()
     return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.data_seed).test)
@@ -297,11 +294,35 @@ class EvalConfig:
             raise EvaluationError(f"signals must be 'simulator' or 'toy', got {self.signals!r}")
 
     @classmethod
-    def from_scale(cls, scale: str, **overrides) -> EvalConfig:
+    def from_scale(
+        cls,
+        scale: str,
+        n_trajectories: int | None = None,
+        max_sigma_m_s: float | None = None,
+        median_kernel: int | None = None,
+        **overrides,
+    ) -> EvalConfig:
+        """The preset ``scale`` with ``overrides`` (fields; None keeps the preset's).
+
+        ``n_trajectories`` (>= 1) replaces n_indoor and n_outdoor, split about 7:5 as in the
+        paper; ``max_sigma_m_s`` and ``median_kernel`` replace those of the gate.
+        """
         if scale not in SCALES:
             raise EvaluationError(f"scale must be one of {sorted(SCALES)}, got {scale!r}")
         kw = dict(SCALES[scale])
         kw.update({k: v for k, v in overrides.items() if v is not None})
+        if n_trajectories is not None:
+            n = int(n_trajectories)
+            if n < 1:
+                raise EvaluationError(f"--n-trajectories must be >= 1, got {n}")
+            n_in = max(1, round(n * 7 / 12)) if n > 1 else 1
+            kw.update(n_indoor=n_in, n_outdoor=n - n_in)
+        gate = kw.get("gate", GateSettings())
+        if max_sigma_m_s is not None:
+            gate = replace(gate, max_sigma_m_s=max_sigma_m_s)
+        if median_kernel is not None:
+            gate = replace(gate, median_kernel=median_kernel)
+        kw["gate"] = gate
         kw["rates"] = tuple(int(r) for r in kw["rates"])
         kw["flow_resolutions"] = tuple(int(r) for r in kw["flow_resolutions"])
         return cls(**kw)
@@ -349,7 +370,7 @@ def with_static_start(traj: Trajectory, static_s: float) -> Trajectory:
 
 
 def make_trajectory(spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float) -> Trajectory:
-    from .synth import SynthSettings, synth_trajectory
+    from codesign.synth import SynthSettings, synth_trajectory
 
     s = SynthSettings(**{**spec.scenario.synth, "duration_s": cfg.duration_s, "h_nom_m": h_nom_m})
     return with_static_start(synth_trajectory(s, seed=spec.seed), spec.scenario.static_s)
@@ -749,7 +770,7 @@ def run_evaluation(
     """Evaluate the suite into ``out_dir``: tables, plots, TUM files, summary.json."""
     from tqdm import tqdm
 
-    from .run import mask_summary
+    from codesign.run import mask_summary
 
     out = Path(out_dir)
     (out / "cache").mkdir(parents=True, exist_ok=True)

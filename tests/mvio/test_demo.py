@@ -6,7 +6,7 @@ import re
 import pytest
 
 from codesign.ablate import ablation_run
-from codesign.demo import STEPS, run_demo
+from mvio.demo import STEPS, run_demo
 
 
 @pytest.fixture(scope="module")

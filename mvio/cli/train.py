@@ -1,13 +1,13 @@
-"""``mvio train`` and ``mvio ablate``: thin command-line layers over codesign.train/ablate."""
+"""``mvio train``: a thin command-line layer over :func:`codesign.train.train`, and the
+config flags it shares with ``mvio ablate``."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from codesign.config import load_config, with_calibration
 from optics.cliargs import positive_float, positive_int
-
-from .config import load_config, with_calibration
 
 
 def _load(args) -> object:
@@ -79,9 +79,7 @@ def _resume_conflicts(args, stored) -> list[str]:
 
 
 def _train(args) -> int:
-    from optics.io import lock_output_dir
-
-    from .train import CHECKPOINT, train
+    from codesign.train import resume_training, train
 
     out = args.out
     if not args.resume:
@@ -96,61 +94,18 @@ def _train(args) -> int:
             overwrite=args.overwrite,
         )
     else:
-        with lock_output_dir(out):
-            if (out / "metrics.json").exists():
-                print(f"{out} is a finished run (metrics.json): nothing to resume")
-                return 0
-            if not (out / CHECKPOINT).is_file():
-                raise ValueError(f"nothing to resume in {str(out)!r}: no {CHECKPOINT}")
-            if args.overwrite:
-                raise ValueError("--overwrite starts a new run: it cannot go with --resume")
-            stored = load_config(out / "config.toml")
-            bad = _resume_conflicts(args, stored)
-            if bad:
-                raise ValueError(
-                    "train --resume continues the stored run exactly; these flags would change "
-                    "it: " + "; ".join(bad) + " (start a new run in another folder instead)"
-                )
-            res = train(
-                stored,
-                out,
-                resume=True,
-                progress=not args.no_progress,
-                stop_after_steps=args.stop_after,
-            )
+        res = resume_training(
+            out,
+            refuse=lambda stored: _resume_conflicts(args, stored),
+            stop_after_steps=args.stop_after,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
+        )
+        if res is None:
+            print(f"{out} is a finished run (metrics.json): nothing to resume")
+            return 0
     if res.metrics.get("test"):
         print(f"run folder: {res.out_dir}")
-    return 0
-
-
-def _ablate(args) -> int:
-    from .ablate import HEIGHT_RANGES, TABLES, ablate, ablation_markdown, height_markdown
-
-    tables = (
-        tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
-    )
-    variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
-    seeds = None
-    if args.seeds:
-        try:
-            seeds = tuple(int(v) for v in args.seeds.split(",") if v.strip())
-        except ValueError:
-            raise ValueError(
-                f"--seeds must be comma-separated integers, got {args.seeds!r}"
-            ) from None
-    res = ablate(
-        _load(args),
-        args.out,
-        tables=tables,
-        variants=variants,
-        height_ranges=HEIGHT_RANGES,
-        seeds=seeds,
-        progress=not args.no_progress,
-    )
-    if res.get("ablation"):
-        print(ablation_markdown(res))
-    if res.get("height"):
-        print(height_markdown(res))
     return 0
 
 
@@ -183,26 +138,3 @@ def register(sub) -> None:
         help="replace the metrics.json of a folder that holds no checkpoint",
     )
     p.set_defaults(func=_train)
-
-    a = sub.add_parser(
-        "ablate",
-        help="the paper's mask/component ablation and height tables",
-        description="Train and test Learned Gabor, Fixed Gabor, Freeform, No sine masks, No "
-        "Gaussian envelope and the analytical decoder on one data set, and the train x test "
-        "height-range table; writes ablation.md, height.md and results.json under --out.",
-    )
-    _common(a)
-    a.add_argument("--tables", help="comma-separated: ablation,height (default both)")
-    a.add_argument(
-        "--variants",
-        help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
-        "no_envelope,analytic",
-    )
-    a.add_argument(
-        "--seeds",
-        help="comma-separated training seeds, e.g. 0,1,2 (default: the config's seed); every "
-        "seed trains on the same data (the data seed is the config's seed or [data] seed). "
-        "Re-running the same command reuses finished (variant, seed) cells and resumes a "
-        "partly trained one",
-    )
-    a.set_defaults(func=_ablate)

@@ -1,0 +1,61 @@
+"""``mvio ablate``: a thin command-line layer over :func:`codesign.ablate.ablate`."""
+
+from __future__ import annotations
+
+from .train import _common, _load
+
+
+def _ablate(args) -> int:
+    from codesign.ablate import HEIGHT_RANGES, TABLES, ablate, ablation_markdown, height_markdown
+
+    tables = (
+        tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
+    )
+    variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
+    seeds = None
+    if args.seeds:
+        try:
+            seeds = tuple(int(v) for v in args.seeds.split(",") if v.strip())
+        except ValueError:
+            raise ValueError(
+                f"--seeds must be comma-separated integers, got {args.seeds!r}"
+            ) from None
+    res = ablate(
+        _load(args),
+        args.out,
+        tables=tables,
+        variants=variants,
+        height_ranges=HEIGHT_RANGES,
+        seeds=seeds,
+        progress=not args.no_progress,
+    )
+    if res.get("ablation"):
+        print(ablation_markdown(res))
+    if res.get("height"):
+        print(height_markdown(res))
+    return 0
+
+
+def register(sub) -> None:
+    a = sub.add_parser(
+        "ablate",
+        help="the paper's mask/component ablation and height tables",
+        description="Train and test Learned Gabor, Fixed Gabor, Freeform, No sine masks, No "
+        "Gaussian envelope and the analytical decoder on one data set, and the train x test "
+        "height-range table; writes ablation.md, height.md and results.json under --out.",
+    )
+    _common(a)
+    a.add_argument("--tables", help="comma-separated: ablation,height (default both)")
+    a.add_argument(
+        "--variants",
+        help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
+        "no_envelope,analytic",
+    )
+    a.add_argument(
+        "--seeds",
+        help="comma-separated training seeds, e.g. 0,1,2 (default: the config's seed); every "
+        "seed trains on the same data (the data seed is the config's seed or [data] seed). "
+        "Re-running the same command reuses finished (variant, seed) cells and resumes a "
+        "partly trained one",
+    )
+    a.set_defaults(func=_ablate)
