@@ -695,14 +695,9 @@ def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    from io import BytesIO
+    from optics.io import save_figure_atomic
 
-    from optics.io import atomic_write_bytes
-
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=120)
 
 
 def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
@@ -726,14 +721,9 @@ def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     ax.set_title(f"{rec['id']} ({rec['environment']})", fontsize=9)
     ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
-    from io import BytesIO
+    from optics.io import save_figure_atomic
 
-    from optics.io import atomic_write_bytes
-
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=120)
 
 
 # --------------------------------------------------------------------------------- suite

@@ -22,10 +22,9 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
-from io import BytesIO
 from pathlib import Path
 
-from optics.io import atomic_write_bytes, atomic_write_text, locks_output_dir
+from optics.io import atomic_write_text, locks_output_dir, save_figure_atomic
 
 from .decoder import SpeedDecoder
 from .fusion import pose_at
@@ -94,12 +93,7 @@ def speed_csv(result: OdometryResult) -> str:
 
 
 def _write_png(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure_atomic(fig, path, dpi=120)
 
 
 def plot_trajectory(result: OdometryResult, ref, path: Path, title: str) -> Path:

@@ -45,10 +45,12 @@ def test_ablation_table_shows_mean_and_std_over_seeds(result):
         assert set(per_seed) == {"0", "1"}
         for c in per_seed.values():
             t = c["test"]
-            assert t["n"] == 4 and 0 < t["mae_m_s"] <= t["rmse_m_s"] + 1e-12
-            # the stored per-window errors are the cell's test errors
+            # the stored per-window errors are the cell's test errors, and both summaries
+            # are computed from them
             e = np.array(c["test_err_m_s"])
+            assert t["n"] == e.size == 4
             assert t["rmse_m_s"] == pytest.approx(np.sqrt(np.mean(e**2)))
+            assert t["mae_m_s"] == pytest.approx(np.mean(np.abs(e)))
         ms = mean_std([c["test"]["rmse_m_s"] for c in per_seed.values()])
         row = next(line for line in md.splitlines() if line.startswith(f"| {v['label']} |"))
         assert f"{ms.mean:.4f} ± {ms.std:.4f}" in row

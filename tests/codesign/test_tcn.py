@@ -6,12 +6,33 @@ import torch
 from codesign.tcn import TCN, TCNSettings, gaussian_nll, mse_loss, receptive_field
 
 
+def closed_form_parameters(s: TCNSettings) -> int:
+    """Weights and biases counted from the architecture as the paper describes it: per block
+    two k-tap convolutions with group norms (scale and shift) and a 1x1 residual projection
+    where the width changes; attention pooling c -> h -> 1; the residual head."""
+    n, c_in = 0, s.in_channels
+    for c in s.channels:
+        n += (c_in * c * s.kernel_size + c) + 2 * c  # conv1, norm1
+        n += (c * c * s.kernel_size + c) + 2 * c  # conv2, norm2
+        n += (c_in * c + c) if c_in != c else 0  # residual projection
+        c_in = c
+    h, hh = s.attention_hidden, s.head_hidden
+    n += (c_in * h + h) + (h + 1)
+    n += (c_in * hh + hh) + s.head_layers * (hh * hh + hh + 2 * hh) + (hh * 2 + 2)
+    return n
+
+
 def test_paper_tcn_parameter_count_and_layout():
     m = TCN()
     n = m.num_parameters()
     print(f"paper TCN: {n} parameters, receptive field {m.receptive_field}")
-    assert n == 184_123
-    assert abs(n - 184_000) / 184_000 < 0.01
+    assert n == closed_form_parameters(m.settings)
+    assert abs(n - 184_000) / 184_000 < 0.01  # the paper's "184K parameters"
+    for s in (
+        TCNSettings(channels=(8,) * 9, groups=4),
+        TCNSettings(channels=(4, 8, 8), groups=4, head_layers=0, attention_hidden=3),
+    ):
+        assert TCN(s).num_parameters() == closed_form_parameters(s)
     s = m.settings
     assert len(s.channels) == 9 and s.kernel_size == 3
     assert s.dilations == (1, 2, 4, 8, 16, 32, 64, 128, 256)
