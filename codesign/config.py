@@ -42,7 +42,7 @@ from optics.simulator import Electronics, Illumination, OpticsSettings
 
 from .synth import SynthSettings
 from .tartanground import TartanGroundSettings
-from .tcn import TCNSettings
+from .tcn import PRECISIONS, TCNSettings
 
 
 class ConfigError(ValueError):
@@ -198,6 +198,16 @@ class TrainSection:
             windows through the initial masks, fixed for the run).
         speed_scale: the TCN works in speed / speed_scale (0: the top speed of the data).
         lr_decay: cosine decay of both learning rates to this fraction at the end (1: none).
+        precision: ``bf16`` (default): the TCN's residual blocks run under bfloat16 autocast
+            in the training step (pooling, head, loss, mask part and evaluation stay
+            float32 / float64); ``fp32``: everything in float32. See docs/codesign.md
+            "Training throughput" for the measured speed and accuracy.
+        compile: wrap the decoder in ``torch.compile`` (inductor; needs a C++ compiler).
+            Off by default: on the 2-core CPU it cost minutes of compilation and no faster
+            steps (docs/codesign.md).
+        threads: intra-op CPU threads of the training process, >= 0 (0: automatic, the
+            free cores = cores - round(1-min load average), at least 1, with a warning
+            when other processes occupy the cores). Ignored under torchrun.
     """
 
     epochs: int = 10
@@ -214,8 +224,17 @@ class TrainSection:
     input_scale: float = 0.0
     speed_scale: float = 0.0
     lr_decay: float = 1.0
+    precision: str = "bf16"
+    compile: bool = False
+    threads: int = 0
 
     def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ConfigError(
+                f"[train] precision must be one of {list(PRECISIONS)}, got {self.precision!r}"
+            )
+        if self.threads < 0:
+            raise ConfigError(f"[train] threads must be >= 0 (0: automatic), got {self.threads}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ConfigError("[train] epochs and batch_size must be >= 1")
         if self.loss not in ("nll", "mse"):

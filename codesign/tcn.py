@@ -11,6 +11,9 @@ Exact layout (default ``TCNSettings``, 184,123 parameters):
 * Each block: [dilated conv -> GroupNorm -> ReLU -> dropout] x 2, plus the block input
   (through a 1x1 conv where the width changes), then ReLU.
 * GroupNorm with 8 groups (channels / 8 per group).
+* Dropout: :class:`Dropout`, inverted dropout whose mask comes from 16 random bits per
+  element (p rounded to a multiple of 2^-16), about 5x cheaper on the CPU than
+  ``torch.nn.Dropout``'s Bernoulli draw, which took 40 % of a training step.
 * Attention pooling over time: a 1x1 conv scores every time step (64 -> 32 -> tanh -> 1),
   softmax over time, weighted mean of the 64 features.
 * Residual fully-connected head: Linear(64, 136) -> ReLU, two residual layers
@@ -20,6 +23,10 @@ Exact layout (default ``TCNSettings``, 184,123 parameters):
 
 Receptive field: 1 + 2 (k - 1) sum(dilations) = 1 + 4 * 511 = 2045 samples, covering the
 1000-sample window from every output position.
+
+Precision: ``TCN(precision="bf16")`` runs the residual blocks (convolutions, GroupNorm,
+dropout) under bfloat16 autocast while training; the attention pooling, the head, the
+outputs and the loss stay float32, and evaluation (``model.eval()``) is always float32.
 """
 
 from __future__ import annotations
@@ -82,6 +89,33 @@ def receptive_field(settings: TCNSettings) -> int:
     return 1 + 2 * (settings.kernel_size - 1) * sum(settings.dilations)
 
 
+PRECISIONS = ("fp32", "bf16")
+_DROP_BITS = 16
+
+
+class Dropout(nn.Dropout):
+    """Inverted dropout: zero each element with probability p_eff, scale the rest by
+    1 / (1 - p_eff), where p_eff = round(p 2^16) / 2^16 (|p_eff - p| <= 7.7e-6).
+
+    The keep mask compares 16-bit integers cut from full-range 64-bit draws of the default
+    generator (one draw per 4 elements) instead of one float Bernoulli draw per element:
+    the same distribution at p_eff, seeded by ``torch.manual_seed`` like ``nn.Dropout``.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        levels = 1 << _DROP_BITS
+        n_drop = round(self.p * levels)
+        if n_drop == 0:
+            return x
+        n = x.numel()
+        words = torch.empty((n + 3) // 4, dtype=torch.int64, device=x.device)
+        bits = words.random_(-(2**63), None).view(torch.int16)[:n].view(x.shape)
+        keep = bits >= n_drop - levels // 2  # P(keep) = 1 - n_drop / 2^16
+        return x * torch.where(keep, levels / (levels - n_drop), 0.0).to(x.dtype)
+
+
 class ResidualBlock(nn.Module):
     def __init__(self, c_in: int, c_out: int, k: int, dilation: int, groups: int, p: float):
         super().__init__()
@@ -90,7 +124,7 @@ class ResidualBlock(nn.Module):
         self.norm1 = nn.GroupNorm(groups, c_out)
         self.conv2 = nn.Conv1d(c_out, c_out, k, padding=pad, dilation=dilation)
         self.norm2 = nn.GroupNorm(groups, c_out)
-        self.drop = nn.Dropout(p)
+        self.drop = Dropout(p)
         self.res = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -117,7 +151,7 @@ class ResidualHead(nn.Module):
         self.inp = nn.Linear(c, hidden)
         self.layers = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(layers))
         self.norms = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(layers))
-        self.drop = nn.Dropout(p)
+        self.drop = Dropout(p)
         self.out = nn.Linear(hidden, n_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -128,7 +162,11 @@ class ResidualHead(nn.Module):
 
 
 class TCN(nn.Module):
-    """The speed decoder: ``forward(x (B, 2, T)) -> (speed (B,), logvar (B,))``."""
+    """The speed decoder: ``forward(x (B, 2, T)) -> (speed (B,), logvar (B,))``.
+
+    ``precision``: ``fp32``, or ``bf16`` for bfloat16 autocast of the residual blocks in
+    training mode (see the module docstring); not part of the state dict.
+    """
 
     def __init__(
         self,
@@ -136,10 +174,14 @@ class TCN(nn.Module):
         *,
         input_scale: float = 1.0,
         speed_scale: float = 1.0,
+        precision: str = "fp32",
     ):
         super().__init__()
+        if precision not in PRECISIONS:
+            raise ValueError(f"TCN precision must be one of {PRECISIONS}, got {precision!r}")
         s = settings or TCNSettings()
         self.settings = s
+        self.precision = precision
         blocks = []
         c_prev = s.in_channels
         for c, d in zip(s.channels, s.dilations):
@@ -167,7 +209,11 @@ class TCN(nn.Module):
             raise ValueError(
                 f"TCN input must be (B, {self.settings.in_channels}, T), got {tuple(x.shape)}"
             )
-        return self.blocks(x.to(self.input_scale.dtype) * self.input_scale)
+        x = x.to(self.input_scale.dtype) * self.input_scale
+        if self.training and self.precision == "bf16":
+            with torch.autocast(x.device.type, dtype=torch.bfloat16):
+                return self.blocks(x).float()
+        return self.blocks(x)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         pooled, _ = self.pool(self.features(x))

@@ -189,6 +189,85 @@ def machine_description(device: torch.device) -> str:
     return s
 
 
+_WALL0, _CPU0 = time.monotonic(), time.process_time()
+
+
+def other_load() -> float:
+    """The 1-min load average less this process's own share of it.
+
+    The kernel's average decays with a 60 s time constant, so a process that has used u
+    cores for t seconds contributes about u (1 - exp(-t / 60 s)); u is this process's CPU
+    time over its wall time since this module was imported.
+    """
+    t = max(time.monotonic() - _WALL0, 1e-3)
+    own = (time.process_time() - _CPU0) / t * (1 - math.exp(-t / 60.0))
+    return max(0.0, os.getloadavg()[0] - own)
+
+
+def configure_threads(requested: int = 0, *, load: float | None = None) -> int:
+    """Set torch's intra-op threads for a training process; returns the number set.
+
+    ``requested`` > 0 is used as given. 0 (automatic) takes the cores this process may run
+    on minus round(load of the other processes, :func:`other_load` unless ``load`` is
+    given), at least 1, and at most OMP_NUM_THREADS where that is set: OpenMP threads that
+    share a core with another busy process wait at every parallel region, which made a step
+    several times slower on these 2 cores. A warning is printed when other processes occupy
+    the cores.
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = max(1, int(cores or 1))
+    omp = os.environ.get("OMP_NUM_THREADS", "")
+    if omp.isdigit() and int(omp) > 0:  # an explicit OMP_NUM_THREADS caps the choice
+        cores = min(cores, int(omp))
+    if requested > 0:
+        n = requested
+    else:
+        load = other_load() if load is None else load
+        n = max(1, min(cores, cores - int(round(load))))
+        if n < cores or load > cores - 0.5:
+            print(
+                f"warning: load average {load:.1f} on {cores} cores (other processes are "
+                f"running): training with {n} thread(s); steps will be slower than on idle "
+                "cores. Set [train] threads to override."
+            )
+    torch.set_num_threads(n)
+    return n
+
+
+def training_step(
+    model: CodesignModel,
+    opt: torch.optim.Optimizer,
+    source,
+    flip: torch.Tensor | None,
+    noise_generator: torch.Generator,
+    target: torch.Tensor,
+    *,
+    nll: bool = True,
+    grad_clip: float = 0.0,
+    mask_params=(),
+    dist: Dist = Dist(),
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One optimisation step: simulator mask part, TCN, loss, backward, clip, Adam.
+
+    The loss (Gaussian NLL, or MSE when ``nll`` is False) is computed in float32 from the
+    TCN's float32 outputs whatever its precision. Returns the detached (loss, speed).
+    """
+    speed, logvar = model(source, flip, noise_generator)
+    s_scale = float(model.tcn.speed_scale)
+    if nll:
+        loss = gaussian_nll(speed, logvar, target, s_scale)
+    else:
+        loss = mse_loss(speed, target, s_scale)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if dist.world > 1 and mask_params:
+        _average_gradients(mask_params, dist, target.device)
+    if grad_clip > 0:
+        nn.utils.clip_grad_norm_(model.tcn.parameters(), grad_clip)
+    opt.step()
+    return loss.detach(), speed.detach()
+
+
 # ----------------------------------------------------------------------------- caches
 @dataclass
 class SplitData:
@@ -421,6 +500,8 @@ def train(
         cfg = cfg.resolved()
     device = select_device(cfg)
     d = init_distributed(device)
+    if d.world == 1 and device.type == "cpu":
+        configure_threads(cfg.train.threads)
     if d.world > 1:
         device = select_device(cfg, d.local_rank)
         if dataset is not None or prepared is not None:
@@ -465,7 +546,7 @@ def train(
         if speed_scale == 0:
             speed_scale = max(float(top), 1e-3)
     torch.manual_seed(cfg.seed)
-    tcn = TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale)
+    tcn = TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale, precision=tr.precision)
     if ckpt is not None:
         tcn.load_state_dict(ckpt["model"])
     model = CodesignModel(tcn.to(device), mask.to(device), cfg)
@@ -473,6 +554,8 @@ def train(
         from torch.nn.parallel import DistributedDataParallel as DDP
 
         model.decoder = DDP(tcn, device_ids=[device.index] if device.type == "cuda" else None)
+    if tr.compile:
+        model.decoder = torch.compile(model.decoder)
     mask_params = [p for p in model.mask.parameters() if p.requires_grad]
     groups = [
         {"params": list(model.tcn.parameters()), "lr": tr.lr, "weight_decay": tr.weight_decay}
@@ -554,21 +637,20 @@ def train(
             fac = _lr_factor(step, total, tr.lr_decay)
             for gi, grp in enumerate(opt.param_groups):
                 grp["lr"] = base_lrs[gi] * fac
-            speed, logvar = model(train_sd.source(idx), flip, g_noise)
-            s_scale = float(model.tcn.speed_scale)
-            if tr.loss == "mse" or step < tr.mse_warmup_steps:
-                loss = mse_loss(speed, target, s_scale)
-            else:
-                loss = gaussian_nll(speed, logvar, target, s_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if d.world > 1 and mask_params:
-                _average_gradients(mask_params, d, device)
-            if tr.grad_clip > 0:
-                nn.utils.clip_grad_norm_(model.tcn.parameters(), tr.grad_clip)
-            opt.step()
+            loss, speed = training_step(
+                model,
+                opt,
+                train_sd.source(idx),
+                flip,
+                g_noise,
+                target,
+                nll=not (tr.loss == "mse" or step < tr.mse_warmup_steps),
+                grad_clip=tr.grad_clip,
+                mask_params=mask_params,
+                dist=d,
+            )
             step += 1
-            rmse = float(torch.sqrt(((speed.detach() - target) ** 2).mean()))
+            rmse = float(torch.sqrt(((speed - target) ** 2).mean()))
             pbar.update(1)
             pbar.set_postfix(loss=f"{loss.item():.4f}", rmse=f"{rmse:.4f}")
             row = None

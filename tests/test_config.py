@@ -5,6 +5,7 @@ import pytest
 from codesign.config import (
     Config,
     ConfigError,
+    config_from_dict,
     load_config,
     loads_config,
     shipped_configs,
@@ -130,3 +131,12 @@ def test_train_cli_names_a_missing_calibration(tmp_path, capsys):
     assert rc == 2
     assert "calibration file not found: 'nope.toml'" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "key,value,match",
+    [("precision", "fp16", "precision must be one of"), ("threads", -1, "threads must be >= 0")],
+)
+def test_train_speed_fields_are_validated(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        config_from_dict({"train": {key: value}}, "x.toml")

@@ -24,6 +24,13 @@ def test_quick_config_is_locked():
     assert c.seed == 0 and c.scale == 1.0
 
 
+def test_training_step_defaults_are_locked():
+    """The fast training path is the default (docs/codesign.md, "Training throughput")."""
+    for name in ("quick", "robot", "paper-sim", "tiny"):
+        t = load_config(CONFIGS / f"{name}.toml").train
+        assert (t.precision, t.compile, t.threads) == ("bf16", False, 0), name
+
+
 @pytest.mark.parametrize(
     "name,h_nom,top_speed,height_range",
     [("robot", 0.06, 0.4, 0.25), ("paper-sim", 0.20, 5.0, 0.0)],

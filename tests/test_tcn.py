@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from codesign.tcn import TCN, TCNSettings, gaussian_nll, mse_loss, receptive_field
@@ -101,3 +102,63 @@ def test_tiny_tcn_overfits_a_few_windows():
     m.eval()
     final = mse_loss(m(x)[0], y, 0.4).item()
     assert final < first / 10, (first, final)
+
+
+def test_dropout_mask_has_the_bernoulli_rate_and_keeps_the_mean():
+    from codesign.tcn import Dropout
+
+    p = 0.1
+    p_eff = round(p * 2**16) / 2**16
+    d = Dropout(p).train()
+    n = 1 << 20
+    y = d(torch.ones(n))
+    frac = float((y == 0).double().mean())
+    sd = math.sqrt(p_eff * (1 - p_eff) / n)  # binomial standard deviation of the fraction
+    assert abs(frac - p_eff) < 5 * sd
+    assert torch.allclose(y[y != 0], torch.tensor(1 / (1 - p_eff)))
+    assert abs(float(y.double().mean()) - 1.0) < 5 * sd / (1 - p_eff)  # inverted: E[y] = x
+    # seeded by torch.manual_seed, the same mask whatever the dtype, identity in eval mode
+    torch.manual_seed(5)
+    a = d(torch.ones(3, 5, 7))
+    torch.manual_seed(5)
+    b = d(torch.ones(3, 5, 7, dtype=torch.bfloat16))
+    assert torch.equal(a == 0, b == 0) and b.dtype == torch.bfloat16
+    x = torch.randn(4, 8)
+    assert torch.equal(d.eval()(x), x)
+
+
+def _outputs_and_grads(m, x, y):
+    torch.manual_seed(1)  # the same dropout masks for both precisions
+    speed, logvar = m(x)
+    loss = gaussian_nll(speed, logvar, y, 0.4)
+    loss.backward()
+    blocks = torch.cat([p.grad.flatten() for p in m.blocks.parameters()])
+    return speed.detach(), logvar.detach(), loss.detach(), blocks, (speed.dtype, logvar.dtype)
+
+
+def test_bf16_training_path_agrees_with_fp32():
+    """bf16 autocast of the residual blocks: outputs and gradients within bf16 rounding.
+
+    Measured on this input: |speed difference| ~ 4e-5 m/s, |logvar difference| ~ 2e-4, the
+    loss to 2e-4 relative, block gradients with cosine similarity 0.99999."""
+    import copy
+
+    m32 = TCN(input_scale=30.0, speed_scale=0.4)
+    m16 = copy.deepcopy(m32)
+    m16.precision = "bf16"
+    x = torch.randn(4, 2, 256) * 0.03
+    y = torch.rand(4) * 0.4
+    s32, lv32, l32, g32, _ = _outputs_and_grads(m32, x, y)
+    s16, lv16, l16, g16, dtypes = _outputs_and_grads(m16, x, y)
+    assert dtypes == (torch.float32, torch.float32)  # loss inputs stay float32
+    assert (s16 - s32).abs().max() < 1e-3  # m/s, against speeds up to 0.4
+    assert (lv16 - lv32).abs().max() < 5e-3
+    assert abs(float(l16 - l32)) < 5e-3 * abs(float(l32))
+    cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
+    assert cos > 0.999
+    assert abs(float(g16.norm() / g32.norm()) - 1) < 0.02
+    # evaluation ignores the precision: bit-identical float32
+    m16.eval(), m32.eval()
+    assert torch.equal(m16(x)[0], m32(x)[0])
+    with pytest.raises(ValueError, match="precision"):
+        TCN(precision="fp16")

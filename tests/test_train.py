@@ -1,4 +1,5 @@
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -169,3 +170,49 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
     assert len(fps) == 2 and fps[0] == fps[1] and m["ddp"]["in_sync"]
     mp = MaskParams.load(out / "mask_params.toml")
     assert abs(mp.xi0 - 6.0) > 1e-4
+
+
+def test_bf16_step_keeps_the_mask_gradients(cfg):
+    """bf16 autocast covers only the TCN's blocks: the mask part stays float64 / float32 and
+    its gradients agree with the fp32 path's. Measured here: cosine similarity 0.99, norm
+    difference 15 %, less than one other electronics-noise draw changes them (40 %)."""
+    import copy
+
+    ds = D.build_dataset(cfg, splits=("val",))
+    mask = build_mask(cfg)
+    prep = D.prepare_windows(ds.windows["val"], mask, cfg)
+    tcn = TCN(cfg.tcn, input_scale=50.0, speed_scale=0.4)
+    grads = {}
+    for precision in ("fp32", "bf16"):
+        t = copy.deepcopy(tcn)
+        t.precision = precision
+        m = copy.deepcopy(mask)
+        model = CodesignModel(t, m, cfg)
+        torch.manual_seed(3)
+        speed, logvar = model(prep.views([0, 1, 2, 3]), None, torch.Generator().manual_seed(0))
+        assert speed.dtype == logvar.dtype == torch.float32
+        gaussian_nll(speed, logvar, ds.windows["val"].target[:4].float(), 0.4).backward()
+        grads[precision] = torch.stack([m.raw_xi0.grad, m.raw_sigma.grad, m.raw_alpha.grad])
+    g32, g16 = grads["fp32"], grads["bf16"]
+    assert g32.dtype == g16.dtype == torch.float64
+    assert torch.nn.functional.cosine_similarity(g16, g32, dim=0) > 0.95
+    assert (g16 - g32).norm() < 0.3 * g32.norm()
+
+
+def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
+    from codesign.train import configure_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    cores = len(os.sched_getaffinity(0))
+    before = torch.get_num_threads()
+    try:
+        assert configure_threads(0, load=0.0) == cores == torch.get_num_threads()
+        assert "warning" not in capsys.readouterr().out
+        assert configure_threads(0, load=float(cores) + 3) == 1 == torch.get_num_threads()
+        out = capsys.readouterr().out
+        assert "warning: load average" in out and f"on {cores} cores" in out
+        assert configure_threads(3, load=99.0) == 3  # an explicit count is obeyed
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        assert configure_threads(0, load=0.0) == 1  # and OMP_NUM_THREADS caps the choice
+    finally:
+        torch.set_num_threads(before)
