@@ -7,8 +7,9 @@ at batch 32 on 1000-sample windows, the Gaussian NLL, backward, gradient clippin
 
 * ``fp32 path``: the code before this benchmark: float32 TCN, ``torch.nn.Dropout``,
   torch's default threads (all cores);
-* ``default path``: today's ``[train]`` defaults: ``precision = "bf16"``, the TCN's
-  cheap-mask :class:`codesign.tcn.Dropout`, ``threads = 0`` (automatic, from the load).
+* ``default path``: today's ``[train]`` defaults: ``precision = "bf16"`` (bfloat16
+  autocast of the residual blocks on channels-last tensors), the TCN's cheap-mask
+  :class:`codesign.tcn.Dropout`, ``threads = 0`` (automatic, from the load).
 
 The two run alternately, ``--steps`` steps per timing, ``--pairs`` pairs after a warm-up:
 the host is shared, its load drifts, and the ratio of two timings taken back to back is the
@@ -67,6 +68,7 @@ def make_path(
     pool_mean=False,
     no_norm=False,
     compile_=False,
+    bf16_conv1d=False,
 ) -> StepPath:
     m = copy.deepcopy(base)
     m.tcn.precision = precision
@@ -76,6 +78,14 @@ def make_path(
                 setattr(mod, k, nn.Dropout(child.p))  # the old path: a Bernoulli draw
             if no_norm and isinstance(child, nn.GroupNorm):
                 setattr(mod, k, nn.Identity())  # lever cost only: not the paper's model
+    if bf16_conv1d:  # lever: bf16 autocast on the (B, C, T) layout, not channels-last
+        tcn = m.tcn
+
+        def features(x):
+            with torch.autocast(x.device.type, dtype=torch.bfloat16):
+                return tcn.blocks(x.to(torch.float32) * tcn.input_scale).float()
+
+        tcn.features = features
     if pool_mean:
         m.tcn.pool.forward = lambda x: (x.mean(-1), None)  # lever cost only
     if compile_:
@@ -135,7 +145,7 @@ def main() -> None:
     cfg = load_config("quick")
     cfg = cfg.replace(tcn=TCNSettings()).with_section("train", batch_size=32)
     cfg = cfg.with_section(
-        "data", n_trajectories=3, n_train_windows=64, n_val_windows=4, n_test_windows=4
+        "data", n_trajectories=3, n_train_windows=32, n_val_windows=4, n_test_windows=4
     )
     t0 = time.perf_counter()
     ds = D.build_dataset(cfg)
@@ -160,24 +170,33 @@ def main() -> None:
         f"{cfg.train.precision}, {auto} thread(s); fp32 path: {old.threads} thread(s)"
     )
     if args.levers:
+        ref = make_path("fp32 path, automatic threads", base, cfg, torch_dropout=True, threads=auto)
         levers = [
-            ("cheap dropout mask", dict(threads=old.threads)),
-            ("bf16 autocast", dict(torch_dropout=True, precision="bf16", threads=old.threads)),
-            ("threads auto", dict(torch_dropout=True, threads=auto)),
-            ("threads 1", dict(torch_dropout=True, threads=1)),
-            ("no GroupNorm (cost)", dict(torch_dropout=True, no_norm=True, threads=old.threads)),
-            ("mean pooling (cost)", dict(torch_dropout=True, pool_mean=True, threads=old.threads)),
+            ("cheap dropout mask", ref, dict(threads=auto)),
+            (
+                "bf16, (B, C, T) conv1d",
+                ref,
+                dict(torch_dropout=True, precision="bf16", bf16_conv1d=True, threads=auto),
+            ),
+            ("bf16, channels-last", ref, dict(torch_dropout=True, precision="bf16", threads=auto)),
+            ("both (default path)", ref, dict(precision="bf16", threads=auto)),
+            ("no GroupNorm (cost)", ref, dict(torch_dropout=True, no_norm=True, threads=auto)),
+            ("mean pooling (cost)", ref, dict(torch_dropout=True, pool_mean=True, threads=auto)),
+            (f"threads {auto} (auto)", old, dict(torch_dropout=True, threads=auto)),
         ]
+        n = max(2, args.pairs // 2)
         print(
-            f"levers, each alone against the fp32 path ({max(2, args.pairs // 2)} pairs of "
-            f"{args.steps} steps; ratio = fp32 time / lever time):"
+            f"levers, each against a reference path ({n} pairs of {args.steps} steps; ratio = "
+            f"reference time / lever time); reference: fp32 path at {auto} thread(s), for the "
+            f"threads lever the fp32 path at {old.threads}:"
         )
-        for name, kw in levers:
+        for name, r0, kw in levers:
             lev = make_path(name, base, cfg, **kw)
-            ta, tb, r = alternate(old, lev, sd, cfg, max(2, args.pairs // 2), args.steps)
+            ta, tb, r = alternate(r0, lev, sd, cfg, n, args.steps)
             print(
                 f"  {name:22s} {statistics.median(tb):6.3f} s/step vs "
-                f"{statistics.median(ta):6.3f}: {spread(r)}"
+                f"{statistics.median(ta):6.3f}: {spread(r)}",
+                flush=True,
             )
     if args.compile:
         comp = make_path(

@@ -175,7 +175,7 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
 def test_bf16_step_keeps_the_mask_gradients(cfg):
     """bf16 autocast covers only the TCN's blocks: the mask part stays float64 / float32 and
     its gradients agree with the fp32 path's. Measured here: cosine similarity 0.99, norm
-    difference 15 %, less than one other electronics-noise draw changes them (40 %)."""
+    difference 20 %, less than one other electronics-noise draw changes them (40 %)."""
     import copy
 
     ds = D.build_dataset(cfg, splits=("val",))
