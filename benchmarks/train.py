@@ -8,8 +8,8 @@ at batch 32 on 1000-sample windows, the Gaussian NLL, backward, gradient clippin
 * ``fp32 path``: the code before this benchmark: float32 TCN, ``torch.nn.Dropout``,
   torch's default threads (all cores);
 * ``default path``: today's ``[train]`` defaults: ``precision = "bf16"`` (bfloat16
-  autocast of the residual blocks on channels-last tensors), the TCN's cheap-mask
-  :class:`codesign.tcn.Dropout`, ``threads = 0`` (automatic, from the load).
+  autocast of the residual blocks), the TCN's cheap-mask :class:`codesign.tcn.Dropout`,
+  ``threads = 0`` (automatic, from the load).
 
 The two run alternately, ``--steps`` steps per timing, ``--pairs`` pairs after a warm-up:
 the host is shared, its load drifts, and the ratio of two timings taken back to back is the
@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from codesign import data as D
 from codesign.config import load_config
@@ -57,6 +58,19 @@ class StepPath:
     step: int = 0
 
 
+class Conv1dAs2d(nn.Module):
+    """A Conv1d's weights applied as a (1, k) conv2d to (B, C, 1, T) tensors (layout lever)."""
+
+    def __init__(self, conv: nn.Conv1d):
+        super().__init__()
+        self.conv = conv
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c = self.conv
+        w = c.weight.unsqueeze(2)
+        return F.conv2d(x, w, c.bias, padding=(0, c.padding[0]), dilation=(1, c.dilation[0]))
+
+
 def make_path(
     name,
     base: CodesignModel,
@@ -68,7 +82,7 @@ def make_path(
     pool_mean=False,
     no_norm=False,
     compile_=False,
-    bf16_conv1d=False,
+    channels_last=False,
 ) -> StepPath:
     m = copy.deepcopy(base)
     m.tcn.precision = precision
@@ -78,12 +92,18 @@ def make_path(
                 setattr(mod, k, nn.Dropout(child.p))  # the old path: a Bernoulli draw
             if no_norm and isinstance(child, nn.GroupNorm):
                 setattr(mod, k, nn.Identity())  # lever cost only: not the paper's model
-    if bf16_conv1d:  # lever: bf16 autocast on the (B, C, T) layout, not channels-last
+    if channels_last:  # lever: the blocks on (B, C, 1, T) channels-last tensors, bf16
         tcn = m.tcn
+        for mod in list(tcn.blocks.modules()):
+            for k, child in list(mod.named_children()):
+                if isinstance(child, nn.Conv1d):
+                    setattr(mod, k, Conv1dAs2d(child))
 
         def features(x):
+            x4 = (x.to(torch.float32) * tcn.input_scale)[:, :, None, :]
+            x4 = x4.contiguous(memory_format=torch.channels_last)
             with torch.autocast(x.device.type, dtype=torch.bfloat16):
-                return tcn.blocks(x.to(torch.float32) * tcn.input_scale).float()
+                return tcn.blocks(x4)[:, :, 0, :].float()
 
         tcn.features = features
     if pool_mean:
@@ -173,12 +193,12 @@ def main() -> None:
         ref = make_path("fp32 path, automatic threads", base, cfg, torch_dropout=True, threads=auto)
         levers = [
             ("cheap dropout mask", ref, dict(threads=auto)),
+            ("bf16 autocast", ref, dict(torch_dropout=True, precision="bf16", threads=auto)),
             (
-                "bf16, (B, C, T) conv1d",
+                "bf16, channels-last",
                 ref,
-                dict(torch_dropout=True, precision="bf16", bf16_conv1d=True, threads=auto),
+                dict(torch_dropout=True, precision="bf16", channels_last=True, threads=auto),
             ),
-            ("bf16, channels-last", ref, dict(torch_dropout=True, precision="bf16", threads=auto)),
             ("both (default path)", ref, dict(precision="bf16", threads=auto)),
             ("no GroupNorm (cost)", ref, dict(torch_dropout=True, no_norm=True, threads=auto)),
             ("mean pooling (cost)", ref, dict(torch_dropout=True, pool_mean=True, threads=auto)),

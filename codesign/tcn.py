@@ -25,9 +25,8 @@ Receptive field: 1 + 2 (k - 1) sum(dilations) = 1 + 4 * 511 = 2045 samples, cove
 1000-sample window from every output position.
 
 Precision: ``TCN(precision="bf16")`` runs the residual blocks (convolutions, GroupNorm,
-dropout) under bfloat16 autocast while training, on channels-last (B, C, 1, T) tensors with
-the same weights as (1, k) conv2d; the attention pooling, the head, the outputs and the loss
-stay float32, and evaluation (``model.eval()``) is always float32 on (B, C, T).
+dropout) under bfloat16 autocast while training; the attention pooling, the head, the
+outputs and the loss stay float32, and evaluation (``model.eval()``) is always float32.
 """
 
 from __future__ import annotations
@@ -101,11 +100,15 @@ class Dropout(nn.Dropout):
     The keep mask compares 16-bit integers cut from full-range 64-bit draws of the default
     generator (one draw per 4 elements) instead of one float Bernoulli draw per element:
     the same distribution at p_eff, seeded by ``torch.manual_seed`` like ``nn.Dropout``.
+    Under ``torch.compile`` it is ``F.dropout``, whose draw inductor fuses into its kernels
+    (the bit view would break the graph).
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.p == 0.0:
             return x
+        if torch.compiler.is_compiling():  # inductor fuses its own counter-based draw
+            return F.dropout(x, self.p, True)
         levels = 1 << _DROP_BITS
         n_drop = round(self.p * levels)
         if n_drop == 0:
@@ -129,23 +132,9 @@ class ResidualBlock(nn.Module):
         self.res = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.drop(F.relu(self.norm1(_conv(self.conv1, x))))
-        y = self.drop(F.relu(self.norm2(_conv(self.conv2, y))))
-        return F.relu(y + (_conv(self.res, x) if isinstance(self.res, nn.Conv1d) else x))
-
-
-def _conv(conv: nn.Conv1d, x: torch.Tensor) -> torch.Tensor:
-    """The Conv1d on (B, C, T), or the same convolution as a (1, k) conv2d on a channels-last
-    (B, C, 1, T) tensor: in bfloat16 oneDNN runs that layout 1.8x faster than conv1d."""
-    if x.ndim == 3:
-        return conv(x)
-    return F.conv2d(
-        x,
-        conv.weight.unsqueeze(2),
-        conv.bias,
-        padding=(0, conv.padding[0]),
-        dilation=(1, conv.dilation[0]),
-    )
+        y = self.drop(F.relu(self.norm1(self.conv1(x))))
+        y = self.drop(F.relu(self.norm2(self.conv2(y))))
+        return F.relu(y + self.res(x))
 
 
 class AttentionPool(nn.Module):
@@ -226,9 +215,8 @@ class TCN(nn.Module):
             )
         x = x.to(self.input_scale.dtype) * self.input_scale
         if self.training and self.precision == "bf16":
-            x4 = x[:, :, None, :].contiguous(memory_format=torch.channels_last)
             with torch.autocast(x.device.type, dtype=torch.bfloat16):
-                return self.blocks(x4)[:, :, 0, :].float()
+                return self.blocks(x).float()
         return self.blocks(x)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
