@@ -203,11 +203,12 @@ class TrainSection:
             float32 / float64); ``fp32``: everything in float32. See docs/codesign.md
             "Training throughput" for the measured speed and accuracy.
         compile: wrap the decoder in ``torch.compile`` (inductor; needs a C++ compiler).
-            Off by default: on the 2-core CPU it cost minutes of compilation and no faster
-            steps (docs/codesign.md).
-        threads: intra-op CPU threads of the training process, >= 0 (0: automatic, the
-            free cores = cores - round(1-min load average), at least 1, with a warning
-            when other processes occupy the cores). Ignored under torchrun.
+            Off by default: on the 2-core CPU it took 6.5 min to compile and the compiled
+            steps were no faster (docs/codesign.md).
+        threads: intra-op CPU threads of a single-process CPU run, >= 0 (0: automatic, the
+            free cores = cores - round(1-min load average of the other processes), at least
+            1, at most OMP_NUM_THREADS where set, with a warning when other processes
+            occupy the cores). Not used under torchrun (cores / processes) or on CUDA.
     """
 
     epochs: int = 10
