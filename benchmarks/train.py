@@ -200,6 +200,11 @@ def main() -> None:
                 dict(torch_dropout=True, precision="bf16", channels_last=True, threads=auto),
             ),
             ("both (default path)", ref, dict(precision="bf16", threads=auto)),
+            (
+                "channels-last vs default",
+                make_path("default, 1 thread", base, cfg, precision="bf16", threads=auto),
+                dict(precision="bf16", channels_last=True, threads=auto),
+            ),
             ("no GroupNorm (cost)", ref, dict(torch_dropout=True, no_norm=True, threads=auto)),
             ("mean pooling (cost)", ref, dict(torch_dropout=True, pool_mean=True, threads=auto)),
             (f"threads {auto} (auto)", old, dict(torch_dropout=True, threads=auto)),
