@@ -12,8 +12,9 @@ Exact layout (default ``TCNSettings``, 184,123 parameters):
   (through a 1x1 conv where the width changes), then ReLU.
 * GroupNorm with 8 groups (channels / 8 per group).
 * Dropout: :class:`Dropout`, inverted dropout whose mask comes from 16 random bits per
-  element (p rounded to a multiple of 2^-16), about 5x cheaper on the CPU than
-  ``torch.nn.Dropout``'s Bernoulli draw, which took 40 % of a training step.
+  element (p rounded to a multiple of 2^-16): the draw is several times cheaper on the CPU
+  than ``torch.nn.Dropout``'s float Bernoulli, a 1.04-1.26x faster training step
+  (``benchmarks/train.py --levers``).
 * Attention pooling over time: a 1x1 conv scores every time step (64 -> 32 -> tanh -> 1),
   softmax over time, weighted mean of the 64 features.
 * Residual fully-connected head: Linear(64, 136) -> ReLU, two residual layers
