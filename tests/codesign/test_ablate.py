@@ -182,7 +182,7 @@ def test_bad_seeds_are_rejected():
 
 
 def test_cli_rejects_malformed_seeds_without_a_traceback(tmp_path, capsys):
-    from codesign.cli import main
+    from mvio.cli import main
 
     rc = main(["ablate", "--config", "tiny", "--out", str(tmp_path / "a"), "--seeds", "0,x"])
     assert rc == 2

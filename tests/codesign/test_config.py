@@ -5,6 +5,7 @@ import pytest
 from codesign.config import (
     Config,
     ConfigError,
+    config_from_dict,
     load_config,
     loads_config,
     shipped_configs,
@@ -138,3 +139,12 @@ def test_data_seed_defaults_to_the_config_seed_and_is_validated():
     assert loads_config("seed = 4\n[data]\nseed = 0\n", "s.toml").data_seed == 0
     with pytest.raises(ConfigError, match=r"\[data\] seed must be >= 0.*-2"):
         loads_config("[data]\nseed = -2\n", "bad.toml")
+
+
+@pytest.mark.parametrize(
+    "key,value,match",
+    [("precision", "fp16", "precision must be one of"), ("threads", -1, "threads must be >= 0")],
+)
+def test_train_speed_fields_are_validated(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        config_from_dict({"train": {key: value}}, "x.toml")

@@ -3,7 +3,6 @@ pwm2d halftone is DRC-clean by construction (property test over random designs).
 
 from __future__ import annotations
 
-import argparse
 import re
 import zlib
 
@@ -11,7 +10,6 @@ import gdstk
 import numpy as np
 import pytest
 
-from mask_fab import cli as mf_cli
 from mask_fab.artwork import (
     ArtworkError,
     compare_artwork,
@@ -166,10 +164,10 @@ def test_damaged_pdf_and_gds_fail(tmp_path, strip):
 
 
 def _mvio(argv):
-    parser = argparse.ArgumentParser(prog="mvio")
-    sub = parser.add_subparsers(dest="command", required=True)
-    mf_cli.register(sub)
-    args = parser.parse_args(argv)
+    """Run a subcommand without the command line's error handling (errors propagate)."""
+    from mvio.cli import build_parser
+
+    args = build_parser().parse_args(argv)
     return args.func(args)
 
 
@@ -194,7 +192,7 @@ def _bad_files(tmp_path):
 
 
 def test_bad_artwork_files_give_a_named_error_and_exit_2(tmp_path, capsys):
-    from codesign.cli import main
+    from mvio.cli import main
 
     for name, (data, why) in _bad_files(tmp_path).items():
         p = tmp_path / name
