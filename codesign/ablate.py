@@ -10,6 +10,8 @@ No sine masks            only the cosine pair (sine films opaque at t_min); lear
 No Gaussian envelope     cosine / sine without the envelope; learned
 Analytical decoder       Fixed Gabor signals, speed from fitted phase rate (no network;
                          direction, span, centre and weights chosen on the training windows)
+Streaming decoder        Learned Gabor with the causal per-sample GRU instead of the TCN
+                         (``decoder = "streaming"``, docs/decoder.md)
 =======================  ==================================================================
 
 Table II (height robustness): Learned Gabor trained with heights h_nom (1 + U(-r, r)) for
@@ -61,6 +63,12 @@ VARIANTS: dict[str, dict] = {
         "learnable": True,
     },
     "analytic": {"label": "Analytical decoder", "kind": "gabor", "learnable": False},
+    "streaming": {
+        "label": "Streaming GRU decoder",
+        "kind": "gabor",
+        "learnable": True,
+        "decoder": "streaming",
+    },
 }
 HEIGHT_RANGES = (0.0, 0.10, 0.25, 0.50)
 TABLES = ("ablation", "height")
@@ -71,7 +79,7 @@ def variant_config(cfg: Config, key: str, height_range: float | None = None) -> 
     kw = {"kind": v["kind"], "learnable": v["learnable"], "init": ""}
     if key in ("fixed_gabor", "analytic"):
         kw.update(xi0=FIXED_GABOR.xi0, sigma=FIXED_GABOR.sigma, alpha=FIXED_GABOR.alpha)
-    c = cfg.with_section("mask", **kw)
+    c = cfg.with_section("mask", **kw).replace(decoder=v.get("decoder", cfg.decoder))
     if height_range is not None:
         c = c.with_section(
             "data", height_range_frac=height_range, test_height_range_frac=height_range
@@ -275,7 +283,7 @@ def ablation_markdown(res: dict) -> str:
     lines = _header(res, "Ablation on mask designs and system components")
     lines += ["| Configuration | RMSE (m/s) | MAE (m/s) | train time (s) |", "|---|---|---|---|"]
     groups = (
-        ("learned_gabor",),
+        ("learned_gabor", "streaming"),
         ("fixed_gabor", "freeform"),
         ("no_sine", "no_envelope", "analytic"),
     )

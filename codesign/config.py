@@ -1,7 +1,7 @@
 """Experiment configurations: TOML files, validated strictly, resolved into one object.
 
-A config file has top-level keys ``name``, ``seed``, ``scale``, ``device`` and the tables
-below; every key is optional (defaults in the dataclasses), but an unknown table or key, or a
+A config file has top-level keys ``name``, ``seed``, ``scale``, ``device``, ``decoder`` and the
+tables below; every key is optional (defaults in the dataclasses), but an unknown table or key, or a
 value of the wrong type, is an error that names it (``ConfigError``).
 
 =================  ==========================================================================
@@ -16,8 +16,13 @@ table              contents
 ``[synth]``        :class:`codesign.synth.SynthSettings` fields (h_nom_m comes from geometry)
 ``[tartanground]`` :class:`codesign.tartanground.TartanGroundSettings` fields (not h_m)
 ``[tcn]``          :class:`codesign.tcn.TCNSettings` fields
+``[streaming]``    :class:`codesign.streaming.StreamingSettings` fields
 ``[train]``        optimisation (:class:`TrainSection`)
 =================  ==========================================================================
+
+``decoder`` picks the speed decoder trained with the masks: ``"tcn"`` (default, the paper's
+window TCN, ``[tcn]``) or ``"streaming"`` (the causal per-sample GRU of issue 16,
+``[streaming]``; docs/decoder.md).
 
 ``scale`` multiplies the number of trajectories and of train/val/test windows (at least 4
 each): one knob to shrink or grow an experiment without editing it. The resolved config
@@ -40,9 +45,12 @@ from optics.io import dumps_toml
 from optics.masks import INKJET_T_MAX, INKJET_T_MIN, MASK_KINDS, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings
 
+from .streaming import StreamingSettings
 from .synth import SynthSettings
 from .tartanground import TartanGroundSettings
 from .tcn import TCNSettings
+
+DECODERS = ("tcn", "streaming")
 
 
 class ConfigError(ValueError):
@@ -238,6 +246,7 @@ class Config:
     seed: int = 0
     scale: float = 1.0
     device: str = "auto"
+    decoder: str = "tcn"
     geometry: SensorGeometry = field(default_factory=SensorGeometry)
     mask: MaskSection = field(default_factory=MaskSection)
     optics: OpticsSettings = field(default_factory=OpticsSettings)
@@ -247,8 +256,13 @@ class Config:
     synth: SynthSettings = field(default_factory=SynthSettings)
     tartanground: TartanGroundSettings = field(default_factory=TartanGroundSettings)
     tcn: TCNSettings = field(default_factory=TCNSettings)
+    streaming: StreamingSettings = field(default_factory=StreamingSettings)
     train: TrainSection = field(default_factory=TrainSection)
     source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        if self.decoder not in DECODERS:
+            raise ConfigError(f"decoder must be one of {list(DECODERS)}, got {self.decoder!r}")
 
     def replace(self, **kw) -> Config:
         return dataclasses.replace(self, **kw)
@@ -261,6 +275,7 @@ class Config:
     def to_dict(self) -> dict:
         out: dict = {"name": self.name, "seed": self.seed, "scale": self.scale}
         out["device"] = self.device
+        out["decoder"] = self.decoder
         for sec in SECTIONS:
             obj = getattr(self, sec)
             out[sec] = {
@@ -312,6 +327,7 @@ SECTIONS = (
     "synth",
     "tartanground",
     "tcn",
+    "streaming",
     "train",
 )
 _SECTION_TYPES = {
@@ -324,10 +340,11 @@ _SECTION_TYPES = {
     "synth": SynthSettings,
     "tartanground": TartanGroundSettings,
     "tcn": TCNSettings,
+    "streaming": StreamingSettings,
     "train": TrainSection,
 }
 _EXCLUDED = {("synth", "h_nom_m"), ("tartanground", "h_m")}
-_TOP = {"name": str, "seed": int, "scale": float, "device": str}
+_TOP = {"name": str, "seed": int, "scale": float, "device": str, "decoder": str}
 
 
 def sec_field(section: str, name: str) -> bool:
@@ -432,6 +449,10 @@ def config_from_dict(data: dict, source: str = "<dict>") -> Config:
         and not kw["device"].startswith("cuda:")
     ):
         raise ConfigError(f"{source}: device must be auto, cpu or cuda[:N], got {kw['device']!r}")
+    if "decoder" in kw and kw["decoder"] not in DECODERS:
+        raise ConfigError(
+            f"{source}: decoder must be one of {list(DECODERS)}, got {kw['decoder']!r}"
+        )
     for sec in SECTIONS:
         if sec in data:
             kw[sec] = _build_section(sec, data[sec], source)

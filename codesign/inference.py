@@ -7,7 +7,16 @@
 makes them); each window is made zero-mean per channel here as well (idempotent), as in
 training. ``speed`` (B,) is the forward speed in m/s, ``logvar`` (B,) the log of its
 predicted variance in (m/s)^2, both float64 numpy arrays. The decoder also carries what the
-run was trained for: ``config``, ``geometry``, ``mask_params``, ``window_samples``.
+run was trained for: ``config``, ``geometry``, ``mask_params``, ``window_samples``, and
+``kind``, the run's decoder (``"tcn"`` or ``"streaming"``, the config's ``decoder``).
+
+A streaming run (``decoder = "streaming"``, docs/decoder.md) also decodes a whole recording
+causally, one estimate per sample:
+
+    speed, logvar = dec.stream(s_cos, s_sin)  # (N,) each, volts at 1 kHz -> (N,) m/s
+
+``speed[t]`` uses samples 0..t only (the state carried from sample to sample, from zeros at
+sample 0); its target is the mean speed over (t - 0.1 s, t], as the window's.
 """
 
 from __future__ import annotations
@@ -20,15 +29,23 @@ import torch
 from optics.masks import MaskParams
 
 from .config import Config, load_config
+from .streaming import StreamingDecoder
 from .tcn import TCN
-from .train import CHECKPOINT, TrainError, load_checkpoint
+from .train import CHECKPOINT, TrainError, build_decoder, load_checkpoint
 
 
 class RunDecoder:
-    """A run's TCN in evaluation mode (CPU unless a device is given)."""
+    """A run's decoder (TCN or streaming) in evaluation mode (CPU unless a device is given)."""
 
-    def __init__(self, tcn: TCN, config: Config, mask_params: MaskParams | None, run_dir: Path):
+    def __init__(
+        self,
+        tcn: TCN | StreamingDecoder,
+        config: Config,
+        mask_params: MaskParams | None,
+        run_dir: Path,
+    ):
         self.tcn = tcn.eval()
+        self.kind = config.decoder
         self.config = config
         self.geometry = config.geometry
         self.mask_params = mask_params
@@ -64,6 +81,32 @@ class RunDecoder:
             return np.zeros(0), np.zeros(0)
         return np.concatenate(sp), np.concatenate(lv)
 
+    def stream(self, s_cos, s_sin) -> tuple[np.ndarray, np.ndarray]:
+        """Causal per-sample (speed (N,) m/s, logvar (N,) log (m/s)^2) of a recording's
+        differential signals (N,) in volts at the decoder rate (1 kHz), from zero state: the
+        streaming update run over every sample (``StreamingDecoder.run``). The DC tracker
+        takes the raw offsets out (time constant ``[streaming] highpass_tau_s``); treat the
+        first window (1 s) as warm-up, as for the TCN, which needs a full window."""
+        if self.kind != "streaming":
+            raise ValueError(
+                f"{self.run_dir}: stream() needs a run trained with decoder = 'streaming'; this "
+                f"run's decoder is {self.kind!r} (use predict on windows)"
+            )
+        c = np.asarray(s_cos, dtype=np.float32)
+        s = np.asarray(s_sin, dtype=np.float32)
+        if c.ndim != 1 or c.shape != s.shape:
+            raise ValueError(
+                f"s_cos and s_sin must be 1-D of one length, got {c.shape} and {s.shape}"
+            )
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(s))):
+            raise ValueError("s_cos / s_sin contain non-finite values")
+        if c.size == 0:
+            return np.zeros(0), np.zeros(0)
+        x = torch.from_numpy(np.stack([c, s])[None]).to(self.device)
+        with torch.no_grad():
+            sp, lv, _ = self.tcn.run(x)
+        return sp[0].double().cpu().numpy(), lv[0].double().cpu().numpy()
+
 
 def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") -> RunDecoder:
     """The decoder of a run folder (``config.toml`` + ``checkpoint.pt``)."""
@@ -74,7 +117,7 @@ def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") ->
         raise TrainError(f"{run}: no config.toml (not a training run folder)")
     cfg = load_config(run / "config.toml")
     ckpt = load_checkpoint(run / CHECKPOINT)
-    tcn = TCN(cfg.tcn)
+    tcn = build_decoder(cfg)
     tcn.load_state_dict(ckpt["model"])
     tcn.to(device)
     mp = None

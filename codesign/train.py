@@ -47,6 +47,8 @@ from optics.simulator import PreparedViews, signals_from_prepared
 
 from . import data as D
 from .config import Config, loads_config
+from .streaming import StreamingDecoder
+from .streaming import describe as describe_streaming
 from .tcn import TCN, describe, gaussian_nll, mse_loss
 
 CHECKPOINT = "checkpoint.pt"
@@ -82,12 +84,31 @@ def build_mask(cfg: Config) -> Mask:
     return Mask(m.params(), learnable=m.learnable)
 
 
+def build_decoder(
+    cfg: Config, *, input_scale: float = 1.0, speed_scale: float = 1.0
+) -> TCN | StreamingDecoder:
+    """The speed decoder ``cfg.decoder`` names: the paper's TCN (``[tcn]``) or the causal
+    streaming GRU (``[streaming]``). Both map (B, 2, T) windows to (speed, logvar) (B,)."""
+    if cfg.decoder == "streaming":
+        return StreamingDecoder(cfg.streaming, input_scale=input_scale, speed_scale=speed_scale)
+    return TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale)
+
+
+def describe_decoder(model: TCN | StreamingDecoder) -> str:
+    if isinstance(model, StreamingDecoder):
+        return describe_streaming(model)
+    return describe(model)
+
+
 def mask_is_learned(mask: Mask) -> bool:
     return any(p.requires_grad for p in mask.parameters())
 
 
 class CodesignModel(nn.Module):
-    """Simulator (mask) + electronics + TCN: ``forward(source, flip, gen) -> speed, logvar``.
+    """Simulator (mask) + electronics + decoder: ``forward(source, flip, gen) -> speed, logvar``.
+
+    ``tcn`` is the run's speed decoder (the paper's TCN or the streaming GRU, see
+    :func:`build_decoder`); the attribute keeps its historical name.
 
     ``source`` is either prepared views (the mask is applied, gradients reach it) or cached
     optical signals (B, T, 4) of a fixed mask. The mask and the TCN live on the training
@@ -96,7 +117,7 @@ class CodesignModel(nn.Module):
     generator, so a seed gives the same noise on any device.
     """
 
-    def __init__(self, tcn: TCN, mask: Mask, cfg: Config):
+    def __init__(self, tcn: TCN | StreamingDecoder, mask: Mask, cfg: Config):
         super().__init__()
         self.tcn = tcn
         self.mask = mask
@@ -465,7 +486,7 @@ def train(
         if speed_scale == 0:
             speed_scale = max(float(top), 1e-3)
     torch.manual_seed(cfg.seed)
-    tcn = TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale)
+    tcn = build_decoder(cfg, input_scale=input_scale, speed_scale=speed_scale)
     if ckpt is not None:
         tcn.load_state_dict(ckpt["model"])
     model = CodesignModel(tcn.to(device), mask.to(device), cfg)
@@ -501,7 +522,7 @@ def train(
         if not resume:
             cfg.save(out / "config.toml")
             atomic_write_text(out / "split.json", ds.split_json())
-        print(describe(model.tcn))
+        print(describe_decoder(model.tcn))
         print(
             f"mask: {mask.kind}, {'learned' if learned else 'fixed'}; data: "
             f"{len(ds.windows['train'])} train / {len(ds.windows['val'])} val / "
@@ -621,6 +642,7 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
         "mask": {k: v for k, v in _mask_values(model.mask).items() if not math.isnan(v)},
         "steps": step,
         "train_windows": len(ds.windows["train"]),
+        "decoder": cfg.decoder,
         "tcn_parameters": model.tcn.num_parameters(),
         "input_scale": float(model.tcn.input_scale),
         "speed_scale": float(model.tcn.speed_scale),
@@ -648,12 +670,12 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
 
 
 def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
-    """The mask + TCN of a finished (or checkpointed) run, in evaluation mode."""
+    """The mask + decoder of a finished (or checkpointed) run, in evaluation mode."""
     run = Path(run_dir)
     ckpt = load_checkpoint(run / CHECKPOINT)
     cfg = loads_config(ckpt["config"], f"{run / CHECKPOINT}:config")
     mask = build_mask(cfg)
     mask.load_state_dict(ckpt["mask"])
-    tcn = TCN(cfg.tcn)
+    tcn = build_decoder(cfg)
     tcn.load_state_dict(ckpt["model"])
     return CodesignModel(tcn.to(device), mask.to(device), cfg).eval()

@@ -126,6 +126,6 @@ def register(sub) -> None:
     a.add_argument(
         "--variants",
         help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
-        "no_envelope,analytic",
+        "no_envelope,analytic,streaming",
     )
     a.set_defaults(func=_ablate)

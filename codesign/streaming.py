@@ -1,0 +1,265 @@
+"""The causal streaming speed decoder (issue 16): one update per 1 kHz sample, state carried.
+
+The paper's TCN recomputes a whole 1 s window per update (non-causal, GroupNorm over time,
+attention pooling over the window). This decoder is causal: its update for sample t reads
+only (s_cos[t], s_sin[t]) and a small state, so firmware runs it as the samples arrive.
+
+Update for sample t, x_t = input_scale (s_cos[t], s_sin[t]) (volts -> order one):
+
+    m_t = m_{t-1} + a (x_t - m_{t-1}),  a = 1 - exp(-1 / (tau rate))   one-pole DC tracker
+    z_t = x_t - m_t                                                     (high-passed pair)
+    front end "quadrature" (the physics of optics.quadrature, made causal):
+        q_t = z_t conj(z_{t-1}) / sqrt(|z_t|^2 |z_{t-1}|^2 + eps^2)   unit phasor of the phase
+        u_t = [z_t, Re q_t, Im q_t, 0.1 log(|z_t|^2 + eps_p)]          step, plus log power
+    front end "raw": u_t = z_t
+    h_t = GRU(u_t, h_{t-1})                                             (PyTorch's gate order)
+    (y0, y1) = W2 relu(W1 h_t + b1) + b2
+    speed = speed_scale y0 (m/s),  logvar = y1 + 2 log speed_scale (log (m/s)^2)
+
+State (B, 4 + hidden): [m (2), z_{t-1} (2), h (hidden)], zeros at the start of a window or a
+stream. Training runs the same recurrence over a 1000-sample window (the DC tracker as an
+exact blocked linear recurrence, the GRU through ``nn.GRU``) and takes the output at the
+window's last sample, which is what the TCN's target (mean speed over the last 0.1 s) is
+compared with. ``step`` is the single update (what the ONNX graph holds); tests check that
+running ``step`` sample by sample equals ``run`` over the window.
+
+Training windows are zero-mean (as for the TCN); the DC tracker removes a stream's offset,
+so ``stream`` on raw signals reaches the windowed behaviour once the offset has decayed
+(time constant ``highpass_tau_s``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+# eps in input-scaled units (RMS ~ 1; below it the phasor fades to zero); the log power
+# (about -14 .. 2) times LOG_POWER_GAIN is of order one for the GRU
+from .stream_ref import LOG_POWER_GAIN, PHASOR_EPS, POWER_EPS, StreamConstants
+
+FRONTENDS = ("quadrature", "raw")
+
+
+@dataclass(frozen=True)
+class StreamingSettings:
+    """Architecture of the streaming decoder (``[streaming]`` table of a config).
+
+    Attributes:
+        frontend: ``quadrature`` (z, unit phase-step phasor, log power; 5 GRU inputs) or
+            ``raw`` (the high-passed pair only; 2 inputs).
+        hidden: GRU units, 4..256. 64 gives ~16 K MAC and ~16 KiB int8 weights per update.
+        head_hidden: units of the head's hidden layer, 2..256.
+        highpass_tau_s: time constant of the DC tracker, s, in [0.01, 10] (cut-off
+            1 / (2 pi tau): 0.8 Hz at 0.2 s, i.e. 13 mm/s at the robot's 60 cycles/m).
+        rate_hz: sample rate of the update, Hz (the decoder rate, 1 kHz).
+    """
+
+    frontend: str = "quadrature"
+    hidden: int = 64
+    head_hidden: int = 32
+    highpass_tau_s: float = 0.2
+    rate_hz: float = 1000.0
+
+    def __post_init__(self) -> None:
+        if self.frontend not in FRONTENDS:
+            raise ValueError(
+                f"streaming frontend must be one of {FRONTENDS}, got {self.frontend!r}"
+            )
+        if not 4 <= self.hidden <= 256:
+            raise ValueError(f"streaming hidden must be in [4, 256], got {self.hidden!r}")
+        if not 2 <= self.head_hidden <= 256:
+            raise ValueError(f"streaming head_hidden must be in [2, 256], got {self.head_hidden!r}")
+        if not 0.01 <= self.highpass_tau_s <= 10.0:
+            raise ValueError(
+                f"streaming highpass_tau_s must be in [0.01, 10] s, got {self.highpass_tau_s!r}"
+            )
+        if not 1.0 <= self.rate_hz <= 1e6:
+            raise ValueError(f"streaming rate_hz must be in [1, 1e6], got {self.rate_hz!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def n_features(self) -> int:
+        return 5 if self.frontend == "quadrature" else 2
+
+    @property
+    def state_size(self) -> int:
+        return 4 + self.hidden
+
+    @property
+    def dc_alpha(self) -> float:
+        return 1.0 - math.exp(-1.0 / (self.highpass_tau_s * self.rate_hz))
+
+
+def features(settings: StreamingSettings, z: torch.Tensor, z_prev: torch.Tensor) -> torch.Tensor:
+    """GRU inputs (..., F) from the high-passed pair z and its previous sample, (..., 2)."""
+    if settings.frontend == "raw":
+        return z
+    c, s = z[..., 0], z[..., 1]
+    cp, sp = z_prev[..., 0], z_prev[..., 1]
+    p, pp = c * c + s * s, cp * cp + sp * sp
+    norm = torch.sqrt(p * pp + PHASOR_EPS**2)
+    re = (c * cp + s * sp) / norm  # z_t conj(z_{t-1}) = (c cp + s sp) + i (s cp - c sp)
+    im = (s * cp - c * sp) / norm
+    logp = LOG_POWER_GAIN * torch.log(p + POWER_EPS)
+    return torch.stack([c, s, re, im, logp], dim=-1)
+
+
+def dc_track(x: torch.Tensor, a: float, m0: torch.Tensor, block: int = 128) -> torch.Tensor:
+    """m (B, C, T) of m_t = m_{t-1} + a (x_t - m_{t-1}) from m_{-1} = m0 (B, C), exactly,
+    in blocks: inside one, m = x L^T + (1 - a)^(k+1) m_prev with L[k, j] = a (1 - a)^(k - j)."""
+    T = x.shape[-1]
+    n = min(block, T)
+    k = torch.arange(n, device=x.device, dtype=torch.float64)
+    lag = k[:, None] - k[None, :]
+    L = torch.where(lag >= 0, a * (1.0 - a) ** lag.clamp(min=0), torch.zeros_like(lag))
+    carry = (1.0 - a) ** (k + 1.0)
+    L, carry = L.to(x.dtype), carry.to(x.dtype)
+    out = []
+    m = m0
+    for i0 in range(0, T, n):
+        xb = x[..., i0 : i0 + n]
+        nb = xb.shape[-1]
+        mb = xb @ L[:nb, :nb].T + carry[:nb] * m[..., None]
+        out.append(mb)
+        m = mb[..., -1]
+    return torch.cat(out, dim=-1)
+
+
+class StreamingDecoder(nn.Module):
+    """Causal GRU speed decoder with the TCN's interface: ``forward(x (B, 2, T)) -> (speed
+    (B,), logvar (B,))`` at the window's last sample; ``run`` gives every sample's output and
+    ``step`` is one update."""
+
+    def __init__(
+        self,
+        settings: StreamingSettings | None = None,
+        *,
+        input_scale: float = 1.0,
+        speed_scale: float = 1.0,
+    ):
+        super().__init__()
+        s = settings or StreamingSettings()
+        self.settings = s
+        self.gru = nn.GRU(s.n_features, s.hidden, batch_first=True)
+        self.head1 = nn.Linear(s.hidden, s.head_hidden)
+        self.head2 = nn.Linear(s.head_hidden, 2)
+        self.register_buffer("input_scale", torch.tensor(float(input_scale)))
+        self.register_buffer("speed_scale", torch.tensor(float(speed_scale)))
+        with torch.no_grad():  # unit predicted variance in normalised units at the start
+            self.head2.weight.mul_(0.1)
+            self.head2.bias.zero_()
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def initial_state(self, batch: int = 1) -> torch.Tensor:
+        return torch.zeros(
+            batch,
+            self.settings.state_size,
+            dtype=self.input_scale.dtype,
+            device=self.input_scale.device,
+        )
+
+    def _outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        y = self.head2(F.relu(self.head1(h)))
+        speed = y[..., 0] * self.speed_scale
+        logvar = y[..., 1] + 2.0 * torch.log(self.speed_scale)
+        return speed, logvar
+
+    def run(
+        self, x: torch.Tensor, state: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every sample's (speed (B, T), logvar (B, T)) of signals x (B, 2, T) in volts, and
+        the state after the last sample (B, S); from ``state`` (zeros when None)."""
+        if x.ndim != 3 or x.shape[1] != 2:
+            raise ValueError(f"streaming decoder input must be (B, 2, T), got {tuple(x.shape)}")
+        s = self.settings
+        x = x.to(self.input_scale.dtype) * self.input_scale
+        if state is None:
+            state = self.initial_state(x.shape[0])
+        m0, zp0, h0 = state[:, :2], state[:, 2:4], state[:, 4:]
+        z = x - dc_track(x, s.dc_alpha, m0)  # (B, 2, T)
+        z = z.transpose(1, 2)  # (B, T, 2)
+        z_prev = torch.cat([zp0[:, None], z[:, :-1]], dim=1)
+        hs, hn = self.gru(features(s, z, z_prev), h0[None].contiguous())
+        speed, logvar = self._outputs(hs)
+        m_last = x[:, :, -1] - z[:, -1]  # m_T = x_T - z_T
+        return speed, logvar, torch.cat([m_last, z[:, -1], hn[0]], dim=1)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        speed, logvar, _ = self.run(x)
+        return speed[:, -1], logvar[:, -1]
+
+    def step(
+        self, x: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One update: x (B, 2) volts, state (B, S) -> speed (B,), logvar (B,), new state."""
+        s = self.settings
+        a = s.dc_alpha
+        x = x * self.input_scale
+        m_prev, z_prev, h = state[:, :2], state[:, 2:4], state[:, 4:]
+        m = m_prev + a * (x - m_prev)
+        z = x - m
+        u = features(s, z, z_prev)
+        g = self.gru
+        gi = F.linear(u, g.weight_ih_l0, g.bias_ih_l0)
+        gh = F.linear(h, g.weight_hh_l0, g.bias_hh_l0)
+        H = s.hidden
+        r = torch.sigmoid(gi[:, :H] + gh[:, :H])
+        zg = torch.sigmoid(gi[:, H : 2 * H] + gh[:, H : 2 * H])
+        n = torch.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
+        h = (1.0 - zg) * n + zg * h
+        speed, logvar = self._outputs(h)
+        return speed, logvar, torch.cat([m, z, h], dim=1)
+
+    def weights(self) -> dict:
+        """The update's constants as float32 NumPy arrays (what firmware compiles in)."""
+        g = self.gru
+        w = {
+            "w_ih": g.weight_ih_l0,
+            "b_ih": g.bias_ih_l0,
+            "w_hh": g.weight_hh_l0,
+            "b_hh": g.bias_hh_l0,
+            "w1": self.head1.weight,
+            "b1": self.head1.bias,
+            "w2": self.head2.weight,
+            "b2": self.head2.bias,
+        }
+        return {k: v.detach().cpu().float().numpy().copy() for k, v in w.items()}
+
+    def constants(self) -> StreamConstants:
+        s = self.settings
+        return StreamConstants(
+            frontend=s.frontend,
+            hidden=s.hidden,
+            input_scale=float(self.input_scale),
+            speed_scale=float(self.speed_scale),
+            dc_alpha=s.dc_alpha,
+        )
+
+
+class StreamStep(nn.Module):
+    """``(x (B, 2), state (B, S)) -> (speed (B,), logvar (B,), new_state)``: the ONNX graph."""
+
+    def __init__(self, decoder: StreamingDecoder):
+        super().__init__()
+        self.decoder = decoder
+
+    def forward(self, x: torch.Tensor, state: torch.Tensor):
+        return self.decoder.step(x, state)
+
+
+def describe(model: StreamingDecoder) -> str:
+    s = model.settings
+    return (
+        f"streaming GRU decoder: {model.num_parameters():,} parameters, {s.frontend} front end "
+        f"({s.n_features} inputs), {s.hidden} GRU units, head {s.head_hidden}, DC tracker "
+        f"tau {s.highpass_tau_s:g} s, state {s.state_size} values, one update per sample at "
+        f"{s.rate_hz:g} Hz"
+    )
