@@ -16,6 +16,7 @@ SUBCOMMAND_MODULES = (
     "mask_fab.cli",
     "codesign.eval_cli",
     "codesign.train_cli",
+    "codesign.export_decoder_cli",
     "scenes.cli",
     "codesign.demo_cli",
     "scenes.calibration_cli",

@@ -669,8 +669,10 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
     return metrics
 
 
-def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
-    """The mask + decoder of a finished (or checkpointed) run, in evaluation mode."""
+def load_trained_run(
+    run_dir: str | Path, device: str | torch.device = "cpu"
+) -> tuple[Config, CodesignModel]:
+    """The config and the mask + decoder of a finished (or checkpointed) run (eval mode)."""
     run = Path(run_dir)
     ckpt = load_checkpoint(run / CHECKPOINT)
     cfg = loads_config(ckpt["config"], f"{run / CHECKPOINT}:config")
@@ -678,4 +680,31 @@ def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") 
     mask.load_state_dict(ckpt["mask"])
     tcn = build_decoder(cfg)
     tcn.load_state_dict(ckpt["model"])
-    return CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
+    return cfg, CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
+
+
+def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
+    """The mask + decoder of a finished (or checkpointed) run, in evaluation mode."""
+    return load_trained_run(run_dir, device)[1]
+
+
+def heldout_windows(
+    run_dir: str | Path, split: str = "test", batch: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """A run's held-out windows as its decoder saw them in the final evaluation: (B, 2, T)
+    zero-mean (s_cos, s_sin) volts through the run's learned masks, the electronics noise
+    drawn as :func:`evaluate` draws it (same seed, same batches), and the targets (B,) m/s.
+    Decoding them gives metrics.json's errors (single-process runs)."""
+    if split not in D.SPLITS:
+        raise ValueError(f"split must be one of {list(D.SPLITS)}, got {split!r}")
+    cfg, model = load_trained_run(run_dir)
+    ds = D.build_dataset(cfg, splits=(split,))
+    sd = make_split_data(ds.windows[split], model.mask, cfg, desc=f"prepare {split}")
+    g = _generator(_seed(cfg.seed, 0, "eval"), _CPU)
+    out = []
+    with torch.no_grad():
+        for i0 in range(0, len(sd), batch):
+            idx = torch.arange(i0, min(len(sd), i0 + batch))
+            x = D.to_windows(model.optical(sd.source(idx)), cfg.electronics, generator=g)
+            out.append(x.numpy())
+    return np.concatenate(out), sd.windows.target.numpy().astype(np.float64)

@@ -1,0 +1,229 @@
+"""The causal streaming decoder (issue 16): its update, training, ONNX and NumPy forms."""
+
+import json
+import math
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from codesign import stream_ref as R
+from codesign.ablate import variant_config
+from codesign.cli import main as mvio
+from codesign.config import ConfigError, load_config, loads_config
+from codesign.inference import RunDecoder, load_run_decoder
+from codesign.onnx_export import (
+    OPSET,
+    OrtDecoder,
+    export_streaming,
+    export_tcn,
+    graph_cost,
+    quantize_onnx,
+)
+from codesign.streaming import StreamingDecoder, StreamingSettings, dc_track, features
+from codesign.tcn import TCN, TCNSettings
+from codesign.train import heldout_windows, train
+
+
+def _quadrature(n=400, b=3, seed=0, offset=0.0):
+    """(b, 2, n) noisy quadrature pairs of different rates and amplitudes, volts."""
+    g = np.random.default_rng(seed)
+    t = np.arange(n)
+    w = g.uniform(0.05, 0.3, (b, 1))
+    amp = g.uniform(0.005, 0.05, (b, 1))
+    x = np.stack([amp * np.cos(w * t), -amp * np.sin(w * t)], axis=1)
+    return (x + 1e-3 * g.standard_normal(x.shape) + offset).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    cfg = load_config("tiny").replace(decoder="streaming")
+    cfg = cfg.with_section("streaming", hidden=16, head_hidden=8)
+    cfg = cfg.with_section("train", epochs=1)
+    out = tmp_path_factory.mktemp("stream") / "run"
+    train(cfg, out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def heldout(run):
+    return heldout_windows(run)
+
+
+@pytest.fixture(scope="module")
+def onnx_files(run, tmp_path_factory):
+    d = tmp_path_factory.mktemp("onnx")
+    fp, q = d / "decoder.onnx", d / "decoder.int8.onnx"
+    assert mvio(["export-decoder", "--run", str(run), "--out", str(fp), "--int8", str(q)]) == 0
+    return fp, q
+
+
+def test_dc_tracker_is_its_recursion_and_closed_form():
+    a = 0.05
+    x = torch.from_numpy(_quadrature(n=300, offset=0.02)).double()
+    m0 = torch.tensor([[0.01, -0.02]] * 3, dtype=torch.float64)
+    m = dc_track(x, a, m0, block=64)
+    ref = torch.empty_like(x)
+    prev = m0
+    for t in range(x.shape[-1]):
+        prev = prev + a * (x[..., t] - prev)
+        ref[..., t] = prev
+    assert torch.allclose(m, ref, atol=1e-12)
+    # a constant c from zero: m_t = c (1 - (1 - a)^(t + 1))
+    c = torch.full((1, 2, 300), 0.7, dtype=torch.float64)
+    closed = 0.7 * (1 - (1 - a) ** torch.arange(1, 301, dtype=torch.float64))
+    assert torch.allclose(dc_track(c, a, torch.zeros(1, 2, dtype=torch.float64))[0, 0], closed)
+
+
+def test_quadrature_front_end_gives_the_phase_step():
+    s = StreamingSettings()
+    w = 0.2
+    t = torch.arange(50, dtype=torch.float64)
+    z = torch.stack([3 * torch.cos(w * t), 3 * torch.sin(w * t)], dim=-1)
+    u = features(s, z[1:], z[:-1])
+    assert torch.allclose(u[:, 2], torch.full((49,), math.cos(w), dtype=torch.float64))
+    assert torch.allclose(u[:, 3], torch.full((49,), math.sin(w), dtype=torch.float64))
+    assert torch.allclose(u[:, 4], torch.full((49,), 0.1 * math.log(9 + 1e-6), dtype=torch.float64))
+
+
+@pytest.mark.parametrize("frontend", ["quadrature", "raw"])
+def test_step_by_step_is_the_window_run(frontend):
+    torch.manual_seed(0)
+    dec = StreamingDecoder(
+        StreamingSettings(frontend=frontend, hidden=24), input_scale=40.0, speed_scale=0.4
+    ).eval()
+    x = torch.from_numpy(_quadrature(n=500, offset=0.01))
+    with torch.no_grad():
+        sp, lv, st = dec.run(x)
+        last_sp, last_lv = dec(x)
+        state = dec.initial_state(x.shape[0])
+        for t in range(x.shape[-1]):
+            s, v, state = dec.step(x[:, :, t], state)
+            assert torch.allclose(s, sp[:, t], atol=1e-6) and torch.allclose(v, lv[:, t], atol=1e-5)
+        # continuing a stream from a carried state is the run over the concatenation
+        sp2, _, _ = dec.run(x[:, :, 250:], dec.run(x[:, :, :250])[2])
+    assert torch.allclose(state, st, atol=1e-5)
+    assert torch.equal(last_sp, sp[:, -1]) and torch.equal(last_lv, lv[:, -1])
+    assert torch.allclose(sp2, sp[:, 250:], atol=1e-6)
+    assert sp.abs().max() > 1e-4  # not a trivially zero output
+
+
+def test_decoder_option_is_validated_and_round_trips():
+    assert load_config("quick").decoder == "tcn"
+    with pytest.raises(ConfigError, match="decoder must be one of.*'gru'"):
+        loads_config('decoder = "gru"\n')
+    with pytest.raises(ConfigError, match="hidden"):
+        loads_config('decoder = "streaming"\n[streaming]\nhidden = 1000\n')
+    with pytest.raises(ConfigError, match="unknown key"):
+        loads_config("[streaming]\nunits = 8\n")
+    c = loads_config('decoder = "streaming"\n[streaming]\nfrontend = "raw"\nhidden = 12\n')
+    back = loads_config(c.dumps())
+    assert back == c and back.decoder == "streaming" and back.streaming.hidden == 12
+    assert variant_config(load_config("tiny"), "streaming").decoder == "streaming"
+    assert variant_config(load_config("tiny"), "learned_gabor").decoder == "tcn"
+
+
+def test_streaming_run_reproduces_its_metrics_through_onnx(run, heldout, onnx_files):
+    """The run trains with decoder = 'streaming'; its ONNX graph, stepped sample by sample
+    over the held-out windows, gives metrics.json's test RMSE."""
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["decoder"] == "streaming"
+    w, target = heldout
+    sp, _ = OrtDecoder(onnx_files[0]).run(w)
+    rmse = float(np.sqrt(np.mean((sp[:, -1].astype(np.float64) - target) ** 2)))
+    assert rmse == pytest.approx(m["test"]["rmse_m_s"], rel=1e-4)
+
+
+def test_onnx_matches_pytorch_sample_by_sample(run, heldout, onnx_files):
+    dec = load_run_decoder(run).tcn
+    ort = OrtDecoder(onnx_files[0])
+    w = heldout[0]
+    state_t = dec.initial_state(w.shape[0])
+    state_o = np.zeros((w.shape[0], dec.settings.state_size), np.float32)
+    worst = 0.0
+    with torch.no_grad():
+        for t in range(w.shape[2]):
+            s_t, v_t, state_t = dec.step(torch.from_numpy(w[:, :, t]), state_t)
+            s_o, v_o, state_o = ort.step(w[:, :, t], state_o)
+            worst = max(
+                worst,
+                float(np.abs(s_o - s_t.numpy()).max()),
+                float(np.abs(v_o - v_t.numpy()).max()),
+                float(np.abs(state_o - state_t.numpy()).max()),
+            )
+    assert worst <= 1e-5
+
+
+def test_numpy_reference_equals_onnx_sample_by_sample(run, heldout, onnx_files):
+    dec = load_run_decoder(run).tcn
+    w = heldout[0]
+    for weights, path in (
+        (dec.weights(), onnx_files[0]),
+        (R.quantized(dec.weights()), onnx_files[1]),
+    ):
+        ort = OrtDecoder(path)
+        c = dec.constants()
+        s_r = np.zeros((w.shape[0], c.state_size), np.float32)
+        s_o = s_r.copy()
+        for t in range(w.shape[2]):
+            a_r, b_r, s_r = R.step(weights, c, w[:, :, t], s_r)
+            a_o, b_o, s_o = ort.step(w[:, :, t], s_o)
+            np.testing.assert_allclose(a_r, a_o, atol=1e-6)
+            np.testing.assert_allclose(b_r, b_o, atol=1e-5)
+            np.testing.assert_allclose(s_r, s_o, atol=1e-5)
+
+
+def test_stream_is_causal_and_its_last_sample_is_predict(run, heldout):
+    dec = load_run_decoder(run)
+    w = heldout[0]
+    sp, lv = dec.stream(w[0, 0], w[0, 1])
+    p_sp, p_lv = dec.predict(w[:1])
+    assert sp.shape == (w.shape[2],) and lv.shape == sp.shape
+    assert sp[-1] == pytest.approx(p_sp[0], abs=1e-6) and lv[-1] == pytest.approx(p_lv[0], abs=1e-5)
+    # causal: changing the future leaves the past unchanged
+    fut = w[0].copy()
+    fut[:, 600:] *= -3.0
+    sp2, _ = dec.stream(fut[0], fut[1])
+    assert np.array_equal(sp2[:600], sp[:600]) and not np.allclose(sp2[600:], sp[600:])
+    tcn = RunDecoder(TCN(load_config("tiny").tcn), load_config("tiny"), None, run)
+    with pytest.raises(ValueError, match="decoder = 'streaming'"):
+        tcn.stream(w[0, 0], w[0, 1])
+
+
+def test_graph_cost_is_the_closed_form(tmp_path):
+    s = StreamingSettings(hidden=32, head_hidden=16)
+    dec = StreamingDecoder(s)
+    p = export_streaming(dec, tmp_path / "s.onnx")
+    H, F_, K = 32, 5, 16
+    gru = 3 * H * F_ + 3 * H * H
+    head = H * K + K * 2
+    c = graph_cost(p)
+    assert c.macs == gru + head and c.matrix_params == gru + head
+    assert c.matrix_bytes == 4 * (gru + head)
+    q = graph_cost(quantize_onnx(p, tmp_path / "q.onnx"))
+    assert q.macs == c.macs and q.matrix_bytes == gru + head
+    assert {o.domain: o.version for o in onnx.load(str(p)).opset_import}[""] == OPSET
+    # the TCN's window: two dilated convs per block, a 1x1 where the width changes, the
+    # attention's two 1x1 convs over T samples, and the head's linears
+    ts = TCNSettings(channels=(4, 4, 8), groups=4, attention_hidden=6, head_hidden=10)
+    T = 200
+    pt = export_tcn(TCN(ts), tmp_path / "t.onnx", T)
+    conv, cin = 0, 2
+    for ch in ts.channels:
+        conv += T * 3 * (cin * ch + ch * ch) + (T * cin * ch if cin != ch else 0)
+        cin = ch
+    conv += T * (8 * 6 + 6 * 1)
+    lin = 8 * 10 + ts.head_layers * 10 * 10 + 10 * 2
+    assert graph_cost(pt).macs_by_op == {"Conv": conv, "Gemm": lin}
+
+
+def test_per_channel_quantisation_error_is_half_a_step():
+    g = np.random.default_rng(1)
+    w = g.standard_normal((6, 9)).astype(np.float32) * np.arange(1, 7)[:, None]
+    w[2] = 0.0
+    q, scale = R.quantize_per_channel(w, axis=0)
+    assert q.dtype == np.int8 and np.abs(q).max() == 127
+    assert np.allclose(scale[[0, 1, 3]], np.abs(w[[0, 1, 3]]).max(axis=1) / 127)
+    err = np.abs(q * scale[:, None] - w)
+    assert np.all(err <= scale[:, None] / 2 + 1e-7) and scale[2] == 1.0 and not q[2].any()
