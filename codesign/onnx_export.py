@@ -54,8 +54,9 @@ class _WindowGraph(torch.nn.Module):
 
 def _export(module: torch.nn.Module, args: tuple, path, inputs, outputs, dynamic) -> Path:
     buf = io.BytesIO()
-    with warnings.catch_warnings():  # the legacy exporter's deprecation notice
+    with warnings.catch_warnings():  # the legacy exporter's notices
         warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # shape checks in forward
         torch.onnx.export(
             module.eval(),
             args,
