@@ -28,11 +28,13 @@ class StreamConstants:
     """Scalars of the update.
 
     Attributes:
-        frontend: ``quadrature`` or ``raw``.
+        frontend: ``quadrature_bank``, ``quadrature`` or ``raw``.
         hidden: GRU units.
         input_scale: volts -> normalised input, 1/V.
         speed_scale: normalised output -> m/s.
         dc_alpha: DC tracker coefficient a = 1 - exp(-1 / (tau rate)), in (0, 1).
+        bank_alphas: (3 K,) coefficients of the bank's leaky sums (Re P, Im P, E; empty
+            without a bank).
     """
 
     frontend: str
@@ -40,10 +42,11 @@ class StreamConstants:
     input_scale: float
     speed_scale: float
     dc_alpha: float
+    bank_alphas: tuple[float, ...] = ()
 
     @property
     def state_size(self) -> int:
-        return 4 + self.hidden
+        return 4 + len(self.bank_alphas) + self.hidden
 
 
 def quantize_per_channel(w: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -75,7 +78,7 @@ def _sigmoid(v: np.ndarray) -> np.ndarray:
 def step(
     w: dict, c: StreamConstants, x: np.ndarray, state: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One update of B streams: x (B, 2) volts, state (B, 4 + hidden) -> (speed (B,) m/s,
+    """One update of B streams: x (B, 2) volts, state (B, state_size) -> (speed (B,) m/s,
     logvar (B,), new state)."""
     f32 = np.float32
     x = np.asarray(x, f32) * f32(c.input_scale)
@@ -83,7 +86,21 @@ def step(
     a = f32(c.dc_alpha)
     m = state[:, 0:2] + a * (x - state[:, 0:2])
     z = x - m
-    if c.frontend == "quadrature":
+    nb = len(c.bank_alphas)
+    bank = state[:, 4 : 4 + nb]
+    if c.frontend == "quadrature_bank":
+        K = nb // 3
+        cz, sz = z[:, 0], z[:, 1]
+        cp, sp = state[:, 2], state[:, 3]
+        prods = [cz * cp + sz * sp, sz * cp - cz * sp, cz * cz + sz * sz]  # p = z conj(z_prev)
+        target = np.stack([q for q in prods for _ in range(K)], axis=1)
+        bank = bank + np.asarray(c.bank_alphas, f32) * (target - bank)
+        re, im, e = bank[:, :K], bank[:, K : 2 * K], bank[:, 2 * K :]
+        mag = np.sqrt(re * re + im * im + f32(PHASOR_EPS) ** 2)
+        coh = mag / (e + f32(PHASOR_EPS))
+        logp = f32(LOG_POWER_GAIN) * np.log(e + f32(POWER_EPS))
+        u = np.concatenate([z, re / mag, im / mag, coh, logp], axis=1)
+    elif c.frontend == "quadrature":
         cz, sz = z[:, 0], z[:, 1]
         cp, sp = state[:, 2], state[:, 3]
         p, pp = cz * cz + sz * sz, cp * cp + sp * sp
@@ -94,7 +111,7 @@ def step(
         u = np.stack([cz, sz, re, im, logp], axis=1)
     else:
         u = z
-    h = state[:, 4:]
+    h = state[:, 4 + nb :]
     H = c.hidden
     gi = u @ w["w_ih"].T + w["b_ih"]
     gh = h @ w["w_hh"].T + w["b_hh"]
@@ -105,7 +122,7 @@ def step(
     y = np.maximum(h @ w["w1"].T + w["b1"], f32(0.0)) @ w["w2"].T + w["b2"]
     speed = y[:, 0] * f32(c.speed_scale)
     logvar = y[:, 1] + f32(2.0 * math.log(c.speed_scale))
-    return speed, logvar, np.concatenate([m, z, h], axis=1).astype(f32)
+    return speed, logvar, np.concatenate([m, z, bank, h], axis=1).astype(f32)
 
 
 def run(w: dict, c: StreamConstants, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

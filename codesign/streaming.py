@@ -8,20 +8,25 @@ Update for sample t, x_t = input_scale (s_cos[t], s_sin[t]) (volts -> order one)
 
     m_t = m_{t-1} + a (x_t - m_{t-1}),  a = 1 - exp(-1 / (tau rate))   one-pole DC tracker
     z_t = x_t - m_t                                                     (high-passed pair)
-    front end "quadrature" (the physics of optics.quadrature, made causal):
+    front end "quadrature" (the per-sample phase step of optics.quadrature):
         q_t = z_t conj(z_{t-1}) / sqrt(|z_t|^2 |z_{t-1}|^2 + eps^2)   unit phasor of the phase
         u_t = [z_t, Re q_t, Im q_t, 0.1 log(|z_t|^2 + eps_p)]          step, plus log power
+    front end "quadrature_bank" (the analytical decoder's Kay sum, made causal at K horizons):
+        p_t = z_t conj(z_{t-1}),  e_t = |z_t|^2
+        P_k,t = P_k,t-1 + a_k (p_t - P_k,t-1),  E_k,t likewise (a_k from tau_k, K = 3)
+        u_t = [z_t, per k: Re P_k / |P_k|, Im P_k / |P_k|, |P_k| / E_k, 0.1 log E_k]
     front end "raw": u_t = z_t
     h_t = GRU(u_t, h_{t-1})                                             (PyTorch's gate order)
     (y0, y1) = W2 relu(W1 h_t + b1) + b2
     speed = speed_scale y0 (m/s),  logvar = y1 + 2 log speed_scale (log (m/s)^2)
 
-State (B, 4 + hidden): [m (2), z_{t-1} (2), h (hidden)], zeros at the start of a window or a
-stream. Training runs the same recurrence over a 1000-sample window (the DC tracker as an
-exact blocked linear recurrence, the GRU through ``nn.GRU``) and takes the output at the
-window's last sample, which is what the TCN's target (mean speed over the last 0.1 s) is
-compared with. ``step`` is the single update (what the ONNX graph holds); tests check that
-running ``step`` sample by sample equals ``run`` over the window.
+State (B, S): [m (2), z_{t-1} (2), (bank: Re P (K), Im P (K), E (K)), h (hidden)], zeros
+at the start of a window or a stream. Training runs the same recurrence over a 1000-sample
+window (the DC tracker and the bank as exact blocked linear recurrences, the GRU through
+``nn.GRU``) and takes the output at the window's last sample, which is what the TCN's
+target (mean speed over the last 0.1 s) is compared with. ``step`` is the single update
+(what the ONNX graph holds); tests check that running ``step`` sample by sample equals
+``run`` over the window.
 
 Training windows are zero-mean (as for the TCN); the DC tracker removes a stream's offset,
 so ``stream`` on raw signals reaches the windowed behaviour once the offset has decayed
@@ -41,7 +46,7 @@ from torch.nn import functional as F
 # (about -14 .. 2) times LOG_POWER_GAIN is of order one for the GRU
 from .stream_ref import LOG_POWER_GAIN, PHASOR_EPS, POWER_EPS, StreamConstants
 
-FRONTENDS = ("quadrature", "raw")
+FRONTENDS = ("quadrature_bank", "quadrature", "raw")
 
 
 @dataclass(frozen=True)
@@ -49,8 +54,11 @@ class StreamingSettings:
     """Architecture of the streaming decoder (``[streaming]`` table of a config).
 
     Attributes:
-        frontend: ``quadrature`` (z, unit phase-step phasor, log power; 5 GRU inputs) or
-            ``raw`` (the high-passed pair only; 2 inputs).
+        frontend: ``quadrature_bank`` (z and, at each of ``bank_taus_s``, the direction,
+            coherence and power of the smoothed phase-step product; 2 + 4 K inputs),
+            ``quadrature`` (z, the per-sample unit phase-step phasor, log power; 5 inputs)
+            or ``raw`` (the high-passed pair only; 2 inputs).
+        bank_taus_s: time constants of the bank's leaky sums, s, each in [1e-3, 10].
         hidden: GRU units, 4..256. 64 gives ~16 K MAC and ~16 KiB int8 weights per update.
         head_hidden: units of the head's hidden layer, 2..256.
         highpass_tau_s: time constant of the DC tracker, s, in [0.01, 10] (cut-off
@@ -58,7 +66,8 @@ class StreamingSettings:
         rate_hz: sample rate of the update, Hz (the decoder rate, 1 kHz).
     """
 
-    frontend: str = "quadrature"
+    frontend: str = "quadrature_bank"
+    bank_taus_s: tuple[float, ...] = (0.01, 0.03, 0.1)
     hidden: int = 64
     head_hidden: int = 32
     highpass_tau_s: float = 0.2
@@ -69,6 +78,14 @@ class StreamingSettings:
             raise ValueError(
                 f"streaming frontend must be one of {FRONTENDS}, got {self.frontend!r}"
             )
+        if not 1 <= len(self.bank_taus_s) <= 8 or not all(
+            1e-3 <= t <= 10.0 for t in self.bank_taus_s
+        ):
+            raise ValueError(
+                f"streaming bank_taus_s must be 1..8 time constants in [1e-3, 10] s, got "
+                f"{self.bank_taus_s!r}"
+            )
+        object.__setattr__(self, "bank_taus_s", tuple(float(t) for t in self.bank_taus_s))
         if not 4 <= self.hidden <= 256:
             raise ValueError(f"streaming hidden must be in [4, 256], got {self.hidden!r}")
         if not 2 <= self.head_hidden <= 256:
@@ -81,15 +98,30 @@ class StreamingSettings:
             raise ValueError(f"streaming rate_hz must be in [1, 1e6], got {self.rate_hz!r}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["bank_taus_s"] = list(self.bank_taus_s)
+        return d
+
+    @property
+    def n_bank(self) -> int:
+        """Values of the bank state: Re P, Im P, E per time constant (0 without a bank)."""
+        return 3 * len(self.bank_taus_s) if self.frontend == "quadrature_bank" else 0
 
     @property
     def n_features(self) -> int:
+        if self.frontend == "quadrature_bank":
+            return 2 + 4 * len(self.bank_taus_s)
         return 5 if self.frontend == "quadrature" else 2
 
     @property
     def state_size(self) -> int:
-        return 4 + self.hidden
+        return 4 + self.n_bank + self.hidden
+
+    @property
+    def bank_alphas(self) -> tuple[float, ...]:
+        """(3 K,) coefficients of the bank state, in its order Re P, Im P, E."""
+        a = tuple(1.0 - math.exp(-1.0 / (t * self.rate_hz)) for t in self.bank_taus_s)
+        return a * 3
 
     @property
     def dc_alpha(self) -> float:
@@ -110,22 +142,44 @@ def features(settings: StreamingSettings, z: torch.Tensor, z_prev: torch.Tensor)
     return torch.stack([c, s, re, im, logp], dim=-1)
 
 
-def dc_track(x: torch.Tensor, a: float, m0: torch.Tensor, block: int = 128) -> torch.Tensor:
-    """m (B, C, T) of m_t = m_{t-1} + a (x_t - m_{t-1}) from m_{-1} = m0 (B, C), exactly,
-    in blocks: inside one, m = x L^T + (1 - a)^(k+1) m_prev with L[k, j] = a (1 - a)^(k - j)."""
+def bank_products(z: torch.Tensor, z_prev: torch.Tensor, n_taus: int) -> torch.Tensor:
+    """(..., 3 K) inputs of the bank's leaky sums: Re p, Im p (K copies each), e (K copies),
+    p = z conj(z_prev), e = |z|^2, from z and z_prev (..., 2)."""
+    c, s = z[..., 0], z[..., 1]
+    cp, sp = z_prev[..., 0], z_prev[..., 1]
+    v = (c * cp + s * sp, s * cp - c * sp, c * c + s * s)
+    return torch.stack([q for q in v for _ in range(n_taus)], dim=-1)
+
+
+def bank_features(z: torch.Tensor, bank: torch.Tensor, n_taus: int) -> torch.Tensor:
+    """GRU inputs (..., 2 + 4 K) from z (..., 2) and the bank state (..., 3 K)."""
+    K = n_taus
+    re, im, e = bank[..., :K], bank[..., K : 2 * K], bank[..., 2 * K :]
+    mag = torch.sqrt(re * re + im * im + PHASOR_EPS**2)
+    coh = mag / (e + PHASOR_EPS)
+    logp = LOG_POWER_GAIN * torch.log(e + POWER_EPS)
+    return torch.cat([z, re / mag, im / mag, coh, logp], dim=-1)
+
+
+def dc_track(x: torch.Tensor, a, m0: torch.Tensor, block: int = 128) -> torch.Tensor:
+    """m (B, C, T) of m_t = m_{t-1} + a (x_t - m_{t-1}) from m_{-1} = m0 (B, C), exactly, with
+    one coefficient a for all channels or one per channel (C,); in blocks: inside one,
+    m = x L^T + (1 - a)^(k+1) m_prev with L[k, j] = a (1 - a)^(k - j)."""
     T = x.shape[-1]
     n = min(block, T)
     k = torch.arange(n, device=x.device, dtype=torch.float64)
-    lag = k[:, None] - k[None, :]
-    L = torch.where(lag >= 0, a * (1.0 - a) ** lag.clamp(min=0), torch.zeros_like(lag))
-    carry = (1.0 - a) ** (k + 1.0)
+    av = torch.as_tensor(a, dtype=torch.float64, device=x.device).reshape(-1, 1, 1)  # (C|1,1,1)
+    lag = (k[:, None] - k[None, :])[None]
+    L = torch.where(lag >= 0, av * (1.0 - av) ** lag.clamp(min=0), torch.zeros_like(lag))
+    carry = (1.0 - av[:, :, 0]) ** (k + 1.0)  # (C|1, n)
     L, carry = L.to(x.dtype), carry.to(x.dtype)
     out = []
     m = m0
     for i0 in range(0, T, n):
         xb = x[..., i0 : i0 + n]
         nb = xb.shape[-1]
-        mb = xb @ L[:nb, :nb].T + carry[:nb] * m[..., None]
+        mb = torch.einsum("bcj,ckj->bck", xb, L[:, :nb, :nb].expand(x.shape[1], nb, nb))
+        mb = mb + carry[:, :nb] * m[..., None]
         out.append(mb)
         m = mb[..., -1]
     return torch.cat(out, dim=-1)
@@ -183,14 +237,25 @@ class StreamingDecoder(nn.Module):
         x = x.to(self.input_scale.dtype) * self.input_scale
         if state is None:
             state = self.initial_state(x.shape[0])
-        m0, zp0, h0 = state[:, :2], state[:, 2:4], state[:, 4:]
+        nb = s.n_bank
+        m0, zp0 = state[:, :2], state[:, 2:4]
+        b0, h0 = state[:, 4 : 4 + nb], state[:, 4 + nb :]
         z = x - dc_track(x, s.dc_alpha, m0)  # (B, 2, T)
         z = z.transpose(1, 2)  # (B, T, 2)
         z_prev = torch.cat([zp0[:, None], z[:, :-1]], dim=1)
-        hs, hn = self.gru(features(s, z, z_prev), h0[None].contiguous())
+        if nb:
+            K = len(s.bank_taus_s)
+            prods = bank_products(z, z_prev, K).transpose(1, 2)  # (B, 3K, T)
+            bank = dc_track(prods, s.bank_alphas, b0).transpose(1, 2)  # (B, T, 3K)
+            u = bank_features(z, bank, K)
+            b_last = bank[:, -1]
+        else:
+            u = features(s, z, z_prev)
+            b_last = b0
+        hs, hn = self.gru(u, h0[None].contiguous())
         speed, logvar = self._outputs(hs)
         m_last = x[:, :, -1] - z[:, -1]  # m_T = x_T - z_T
-        return speed, logvar, torch.cat([m_last, z[:, -1], hn[0]], dim=1)
+        return speed, logvar, torch.cat([m_last, z[:, -1], b_last, hn[0]], dim=1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         speed, logvar, _ = self.run(x)
@@ -203,10 +268,18 @@ class StreamingDecoder(nn.Module):
         s = self.settings
         a = s.dc_alpha
         x = x * self.input_scale
-        m_prev, z_prev, h = state[:, :2], state[:, 2:4], state[:, 4:]
+        nb = s.n_bank
+        m_prev, z_prev = state[:, :2], state[:, 2:4]
+        bank, h = state[:, 4 : 4 + nb], state[:, 4 + nb :]
         m = m_prev + a * (x - m_prev)
         z = x - m
-        u = features(s, z, z_prev)
+        if nb:
+            K = len(s.bank_taus_s)
+            ab = torch.tensor(s.bank_alphas, dtype=x.dtype)
+            bank = bank + ab * (bank_products(z, z_prev, K) - bank)
+            u = bank_features(z, bank, K)
+        else:
+            u = features(s, z, z_prev)
         g = self.gru
         gi = F.linear(u, g.weight_ih_l0, g.bias_ih_l0)
         gh = F.linear(h, g.weight_hh_l0, g.bias_hh_l0)
@@ -216,7 +289,7 @@ class StreamingDecoder(nn.Module):
         n = torch.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
         h = (1.0 - zg) * n + zg * h
         speed, logvar = self._outputs(h)
-        return speed, logvar, torch.cat([m, z, h], dim=1)
+        return speed, logvar, torch.cat([m, z, bank, h], dim=1)
 
     def weights(self) -> dict:
         """The update's constants as float32 NumPy arrays (what firmware compiles in)."""
@@ -238,6 +311,7 @@ class StreamingDecoder(nn.Module):
         return StreamConstants(
             frontend=s.frontend,
             hidden=s.hidden,
+            bank_alphas=s.bank_alphas if s.n_bank else (),
             input_scale=float(self.input_scale),
             speed_scale=float(self.speed_scale),
             dc_alpha=s.dc_alpha,

@@ -21,7 +21,14 @@ from codesign.onnx_export import (
     graph_cost,
     quantize_onnx,
 )
-from codesign.streaming import StreamingDecoder, StreamingSettings, dc_track, features
+from codesign.streaming import (
+    StreamingDecoder,
+    StreamingSettings,
+    bank_features,
+    bank_products,
+    dc_track,
+    features,
+)
 from codesign.tcn import TCN, TCNSettings
 from codesign.train import heldout_windows, train
 
@@ -76,8 +83,27 @@ def test_dc_tracker_is_its_recursion_and_closed_form():
     assert torch.allclose(dc_track(c, a, torch.zeros(1, 2, dtype=torch.float64))[0, 0], closed)
 
 
+def test_quadrature_bank_gives_the_phase_step_and_full_coherence():
+    """A pure tone z = A e^(i w t): every leaky sum of z conj(z_prev) points along e^(i w)
+    exactly; its coherence |P| / E tends to 1 and E to A^2."""
+    s = StreamingSettings(bank_taus_s=(0.005, 0.02))
+    w, A, T = 0.15, 2.0, 400
+    t = torch.arange(T, dtype=torch.float64)
+    z = torch.stack([A * torch.cos(w * t), A * torch.sin(w * t)], dim=-1)[None]
+    z_prev = torch.cat([torch.zeros(1, 1, 2, dtype=torch.float64), z[:, :-1]], dim=1)
+    prods = bank_products(z, z_prev, 2).transpose(1, 2)
+    bank = dc_track(prods, s.bank_alphas, torch.zeros(1, 6, dtype=torch.float64)).transpose(1, 2)
+    u = bank_features(z, bank, 2)[0]  # [z (2), cos (2), sin (2), coherence (2), log E (2)]
+    assert torch.allclose(u[1:, 2:4], torch.full((T - 1, 2), math.cos(w), dtype=torch.float64))
+    assert torch.allclose(u[1:, 4:6], torch.full((T - 1, 2), math.sin(w), dtype=torch.float64))
+    assert torch.allclose(u[-1, 6:8], torch.ones(2, dtype=torch.float64), atol=1e-3)
+    assert torch.allclose(
+        u[-1, 8:], torch.full((2,), 0.1 * math.log(A * A + 1e-6), dtype=torch.float64), atol=1e-4
+    )
+
+
 def test_quadrature_front_end_gives_the_phase_step():
-    s = StreamingSettings()
+    s = StreamingSettings(frontend="quadrature")
     w = 0.2
     t = torch.arange(50, dtype=torch.float64)
     z = torch.stack([3 * torch.cos(w * t), 3 * torch.sin(w * t)], dim=-1)
@@ -87,7 +113,7 @@ def test_quadrature_front_end_gives_the_phase_step():
     assert torch.allclose(u[:, 4], torch.full((49,), 0.1 * math.log(9 + 1e-6), dtype=torch.float64))
 
 
-@pytest.mark.parametrize("frontend", ["quadrature", "raw"])
+@pytest.mark.parametrize("frontend", ["quadrature_bank", "quadrature", "raw"])
 def test_step_by_step_is_the_window_run(frontend):
     torch.manual_seed(0)
     dec = StreamingDecoder(
@@ -192,10 +218,10 @@ def test_stream_is_causal_and_its_last_sample_is_predict(run, heldout):
 
 
 def test_graph_cost_is_the_closed_form(tmp_path):
-    s = StreamingSettings(hidden=32, head_hidden=16)
+    s = StreamingSettings(hidden=32, head_hidden=16, bank_taus_s=(0.01, 0.1))
     dec = StreamingDecoder(s)
     p = export_streaming(dec, tmp_path / "s.onnx")
-    H, F_, K = 32, 5, 16
+    H, F_, K = 32, 2 + 4 * 2, 16
     gru = 3 * H * F_ + 3 * H * H
     head = H * K + K * 2
     c = graph_cost(p)
