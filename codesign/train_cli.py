@@ -98,7 +98,7 @@ def _ablate(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser(
         "train",
-        help="jointly train masks and the TCN speed decoder",
+        help="jointly train masks and the speed decoder (TCN, or streaming: docs/decoder.md)",
         description="Train the film masks and the TCN jointly through the differentiable "
         "simulator. Writes config.toml, split.json, mask_params.toml, checkpoint.pt, log.csv, "
         "tb/ and metrics.json under --out. Runs under torchrun for DistributedDataParallel.",
