@@ -253,3 +253,11 @@ def test_per_channel_quantisation_error_is_half_a_step():
     assert np.allclose(scale[[0, 1, 3]], np.abs(w[[0, 1, 3]]).max(axis=1) / 127)
     err = np.abs(q * scale[:, None] - w)
     assert np.all(err <= scale[:, None] / 2 + 1e-7) and scale[2] == 1.0 and not q[2].any()
+
+
+def test_export_decoder_cli_refuses_bad_input_without_traceback(run, tmp_path, capsys):
+    assert mvio(["export-decoder", "--run", str(tmp_path / "nope"), "--out", "d.onnx"]) == 2
+    assert "run folder not found" in capsys.readouterr().err
+    assert mvio(["export-decoder", "--run", str(run), "--out", str(tmp_path / "d.txt")]) == 2
+    assert "must name a .onnx file" in capsys.readouterr().err
+    assert not (tmp_path / "d.txt").exists()
