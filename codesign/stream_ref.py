@@ -111,15 +111,17 @@ def step(
         u = np.stack([cz, sz, re, im, logp], axis=1)
     else:
         u = z
+    v = (u - w["feature_shift"]) * w["feature_gain"]
     h = state[:, 4 + nb :]
     H = c.hidden
-    gi = u @ w["w_ih"].T + w["b_ih"]
+    gi = v @ w["w_ih"].T + w["b_ih"]
     gh = h @ w["w_hh"].T + w["b_hh"]
     r = _sigmoid(gi[:, :H] + gh[:, :H])
     zg = _sigmoid(gi[:, H : 2 * H] + gh[:, H : 2 * H])
     n = np.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
     h = (f32(1.0) - zg) * n + zg * h
-    y = np.maximum(h @ w["w1"].T + w["b1"], f32(0.0)) @ w["w2"].T + w["b2"]
+    hv = np.concatenate([h, v], axis=1)  # the features skip the GRU into the head
+    y = np.maximum(hv @ w["w1"].T + w["b1"], f32(0.0)) @ w["w2"].T + w["b2"]
     speed = y[:, 0] * f32(c.speed_scale)
     logvar = y[:, 1] + f32(2.0 * math.log(c.speed_scale))
     return speed, logvar, np.concatenate([m, z, bank, h], axis=1).astype(f32)

@@ -16,8 +16,10 @@ Update for sample t, x_t = input_scale (s_cos[t], s_sin[t]) (volts -> order one)
         P_k,t = P_k,t-1 + a_k (p_t - P_k,t-1),  E_k,t likewise (a_k from tau_k, K = 3)
         u_t = [z_t, per k: Re P_k / |P_k|, Im P_k / |P_k|, |P_k| / E_k, 0.1 log E_k]
     front end "raw": u_t = z_t
-    h_t = GRU(u_t, h_{t-1})                                             (PyTorch's gate order)
-    (y0, y1) = W2 relu(W1 h_t + b1) + b2
+    v_t = (u_t - shift) * gain          per-feature standardisation, fixed at the start of
+                                        training from the first training windows
+    h_t = GRU(v_t, h_{t-1})                                             (PyTorch's gate order)
+    (y0, y1) = W2 relu(W1 [h_t, v_t] + b1) + b2                     (the features skip the GRU)
     speed = speed_scale y0 (m/s),  logvar = y1 + 2 log speed_scale (log (m/s)^2)
 
 State (B, S): [m (2), z_{t-1} (2), (bank: Re P (K), Im P (K), E (K)), h (hidden)], zeros
@@ -201,9 +203,13 @@ class StreamingDecoder(nn.Module):
         s = settings or StreamingSettings()
         self.settings = s
         self.gru = nn.GRU(s.n_features, s.hidden, batch_first=True)
-        self.head1 = nn.Linear(s.hidden, s.head_hidden)
+        self.head1 = nn.Linear(s.hidden + s.n_features, s.head_hidden)
         self.head2 = nn.Linear(s.head_hidden, 2)
         self.register_buffer("input_scale", torch.tensor(float(input_scale)))
+        # Adam moves a weight ~lr per step: features of very different sizes (a phase step of
+        # 0.15 rad next to a coherence of 1) would need hundreds of steps to be read out
+        self.register_buffer("feature_shift", torch.zeros(s.n_features))
+        self.register_buffer("feature_gain", torch.ones(s.n_features))
         self.register_buffer("speed_scale", torch.tensor(float(speed_scale)))
         with torch.no_grad():  # unit predicted variance in normalised units at the start
             self.head2.weight.mul_(0.1)
@@ -220,8 +226,8 @@ class StreamingDecoder(nn.Module):
             device=self.input_scale.device,
         )
 
-    def _outputs(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        y = self.head2(F.relu(self.head1(h)))
+    def _outputs(self, h: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        y = self.head2(F.relu(self.head1(torch.cat([h, v], dim=-1))))
         speed = y[..., 0] * self.speed_scale
         logvar = y[..., 1] + 2.0 * torch.log(self.speed_scale)
         return speed, logvar
@@ -252,10 +258,33 @@ class StreamingDecoder(nn.Module):
         else:
             u = features(s, z, z_prev)
             b_last = b0
-        hs, hn = self.gru(u, h0[None].contiguous())
-        speed, logvar = self._outputs(hs)
+        v = (u - self.feature_shift) * self.feature_gain
+        hs, hn = self.gru(v, h0[None].contiguous())
+        speed, logvar = self._outputs(hs, v)
         m_last = x[:, :, -1] - z[:, -1]  # m_T = x_T - z_T
         return speed, logvar, torch.cat([m_last, z[:, -1], b_last, hn[0]], dim=1)
+
+    @torch.no_grad()
+    def fit_feature_norm(self, x: torch.Tensor) -> None:
+        """Set the standardisation from windows x (B, 2, T) in volts: the front end's
+        features over every sample get mean 0 and std 1 (std floored at 1e-3)."""
+        self.feature_shift.zero_()
+        self.feature_gain.fill_(1.0)
+        s = self.settings
+        xs = x.to(self.input_scale.dtype) * self.input_scale
+        state = self.initial_state(x.shape[0])
+        z = (xs - dc_track(xs, s.dc_alpha, state[:, :2])).transpose(1, 2)
+        z_prev = torch.cat([torch.zeros_like(z[:, :1]), z[:, :-1]], dim=1)
+        if s.n_bank:
+            K = len(s.bank_taus_s)
+            prods = bank_products(z, z_prev, K).transpose(1, 2)
+            bank = dc_track(prods, s.bank_alphas, state[:, 4 : 4 + s.n_bank]).transpose(1, 2)
+            u = bank_features(z, bank, K)
+        else:
+            u = features(s, z, z_prev)
+        u = u.reshape(-1, u.shape[-1]).double()
+        self.feature_shift.copy_(u.mean(0))
+        self.feature_gain.copy_(1.0 / u.std(0).clamp(min=1e-3))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         speed, logvar, _ = self.run(x)
@@ -280,21 +309,24 @@ class StreamingDecoder(nn.Module):
             u = bank_features(z, bank, K)
         else:
             u = features(s, z, z_prev)
+        v = (u - self.feature_shift) * self.feature_gain
         g = self.gru
-        gi = F.linear(u, g.weight_ih_l0, g.bias_ih_l0)
+        gi = F.linear(v, g.weight_ih_l0, g.bias_ih_l0)
         gh = F.linear(h, g.weight_hh_l0, g.bias_hh_l0)
         H = s.hidden
         r = torch.sigmoid(gi[:, :H] + gh[:, :H])
         zg = torch.sigmoid(gi[:, H : 2 * H] + gh[:, H : 2 * H])
         n = torch.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
         h = (1.0 - zg) * n + zg * h
-        speed, logvar = self._outputs(h)
+        speed, logvar = self._outputs(h, v)
         return speed, logvar, torch.cat([m, z, bank, h], dim=1)
 
     def weights(self) -> dict:
         """The update's constants as float32 NumPy arrays (what firmware compiles in)."""
         g = self.gru
         w = {
+            "feature_shift": self.feature_shift,
+            "feature_gain": self.feature_gain,
             "w_ih": g.weight_ih_l0,
             "b_ih": g.bias_ih_l0,
             "w_hh": g.weight_hh_l0,

@@ -469,7 +469,9 @@ def train(
     # ---- model
     tr = cfg.train
     input_scale, speed_scale = tr.input_scale, tr.speed_scale
-    if input_scale == 0 or speed_scale == 0:
+    x0 = None
+    streaming = cfg.decoder == "streaming" and ckpt is None  # its feature norm needs x0
+    if input_scale == 0 or speed_scale == 0 or streaming:
         n0 = min(len(train_sd), 64)
         with torch.no_grad():
             opt0 = train_sd.source(torch.arange(n0))
@@ -487,6 +489,8 @@ def train(
             speed_scale = max(float(top), 1e-3)
     torch.manual_seed(cfg.seed)
     tcn = build_decoder(cfg, input_scale=input_scale, speed_scale=speed_scale)
+    if streaming:
+        tcn.fit_feature_norm(x0)  # fixed for the run, stored with the weights
     if ckpt is not None:
         tcn.load_state_dict(ckpt["model"])
     model = CodesignModel(tcn.to(device), mask.to(device), cfg)

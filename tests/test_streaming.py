@@ -135,6 +135,20 @@ def test_step_by_step_is_the_window_run(frontend):
     assert sp.abs().max() > 1e-4  # not a trivially zero output
 
 
+def test_feature_norm_standardises_the_training_features():
+    torch.manual_seed(0)
+    dec = StreamingDecoder(StreamingSettings(hidden=8), input_scale=40.0, speed_scale=0.4)
+    x = torch.from_numpy(_quadrature(n=600, b=4))
+    dec.fit_feature_norm(x)
+    seen = []
+    dec.gru.register_forward_hook(lambda mod, inp, out: seen.append(inp[0]))
+    with torch.no_grad():
+        dec(x)
+    v = seen[0].reshape(-1, dec.settings.n_features).double()
+    assert torch.allclose(v.mean(0), torch.zeros_like(v[0]), atol=1e-4)
+    assert torch.allclose(v.std(0), torch.ones_like(v[0]), atol=1e-3)
+
+
 def test_decoder_option_is_validated_and_round_trips():
     assert load_config("quick").decoder == "tcn"
     with pytest.raises(ConfigError, match="decoder must be one of.*'gru'"):
@@ -223,7 +237,7 @@ def test_graph_cost_is_the_closed_form(tmp_path):
     p = export_streaming(dec, tmp_path / "s.onnx")
     H, F_, K = 32, 2 + 4 * 2, 16
     gru = 3 * H * F_ + 3 * H * H
-    head = H * K + K * 2
+    head = (H + F_) * K + K * 2  # the standardised features skip the GRU into the head
     c = graph_cost(p)
     assert c.macs == gru + head and c.matrix_params == gru + head
     assert c.matrix_bytes == 4 * (gru + head)
