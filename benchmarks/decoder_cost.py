@@ -1,6 +1,7 @@
 """Measured cost of the two speed decoders, from their exported ONNX graphs (issue 16).
 
-    PYTHONPATH=. python benchmarks/decoder_cost.py [--tcn-run RUN] [--streaming-run RUN] [--accuracy]
+    PYTHONPATH=. python benchmarks/decoder_cost.py [--tcn-run RUN] [--streaming-run RUN]
+        [--accuracy]
 
 Exports each decoder (float32 and int8 weights; codesign.onnx_export), walks the graph's
 nodes (Conv / MatMul / Gemm shapes after ONNX shape inference) for the MACs of one update,

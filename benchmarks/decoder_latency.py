@@ -1,6 +1,7 @@
 """Latency per update of the two speed decoders on this CPU, side by side (issue 16).
 
-    PYTHONPATH=. python benchmarks/decoder_latency.py [--tcn-run RUN] [--streaming-run RUN] [--reps N]
+    PYTHONPATH=. python benchmarks/decoder_latency.py [--tcn-run RUN] [--streaming-run RUN]
+        [--reps N]
 
 TCN: one update = one 1 s window (1000 samples) -> one estimate, in PyTorch and in
 onnxruntime. Streaming: one update = one 1 kHz sample, in PyTorch (``step``), onnxruntime
