@@ -74,6 +74,7 @@ def main(argv=None) -> int:
     print(f"\n{n} seed(s), {_test(args.dirs[0] / 'streaming')['n']} held-out windows each")
     print(f"TCN        RMSE {tcn.mean():.4f} +- {sd(tcn):.4f} m/s (mean +- sample std)")
     print(f"streaming  RMSE {st.mean():.4f} +- {sd(st):.4f} m/s")
+    print(f"ratio of the mean RMSEs, streaming / TCN: {st.mean() / tcn.mean():.3f}")
     diff = st - tcn
     lo, hi = _ci(diff)
     print(f"paired streaming - TCN: {diff.mean():+.4f} m/s, 95 % CI [{lo:+.4f}, {hi:+.4f}]")
