@@ -36,9 +36,8 @@ from optics.geometry import SensorGeometry
 from optics.masks import Mask, MaskParams
 
 from .config import Config, load_config
-from .inference import RunDecoder
-from .tcn import TCN
-from .train import CHECKPOINT, CheckpointError, checkpoint_from_bytes
+from .inference import RunDecoder, run_decoder
+from .train import CHECKPOINT, CheckpointError, build_decoder, checkpoint_from_bytes
 
 CONFIG_FILE = "config.toml"
 MASK_FILE = "mask_params.toml"
@@ -171,12 +170,13 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
         ckpt = checkpoint_from_bytes(data, ckpt_file)
     except CheckpointError as e:
         raise RunLoadError(str(e)) from e
-    tcn = TCN(cfg.tcn)
+    tcn = build_decoder(cfg)  # the config's decoder: the paper's TCN or the streaming one
     try:
         tcn.load_state_dict(ckpt["model"])
     except (RuntimeError, TypeError, AttributeError) as e:
         raise RunLoadError(
-            f"the weights in {str(ckpt_file)!r} do not fit the TCN of {str(cfg_file)!r}: {e}"
+            f"the weights in {str(ckpt_file)!r} do not fit the {cfg.decoder} decoder of "
+            f"{str(cfg_file)!r}: {e}"
         ) from e
     stored = Mask(masks, learnable=False)
     try:
@@ -189,7 +189,7 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
     tcn.to(device)
     return TrainedRun(
         run_dir=run,
-        decoder=RunDecoder(tcn, cfg, masks, run),
+        decoder=run_decoder(tcn, cfg, masks, run),
         masks=masks,
         geometry=cfg.geometry,
         split=split,

@@ -48,6 +48,8 @@ from optics.simulator import PreparedViews, signals_from_prepared
 
 from . import data as D
 from .config import Config, loads_config
+from .streaming import StreamingDecoder
+from .streaming import describe as describe_streaming
 from .tcn import TCN, describe, gaussian_nll, mse_loss
 
 CHECKPOINT = "checkpoint.pt"
@@ -83,12 +85,33 @@ def build_mask(cfg: Config) -> Mask:
     return Mask(m.params(), learnable=m.learnable)
 
 
+def build_decoder(
+    cfg: Config, *, input_scale: float = 1.0, speed_scale: float = 1.0
+) -> TCN | StreamingDecoder:
+    """The speed decoder ``cfg.decoder`` names: the paper's TCN (``[tcn]``) or the causal
+    streaming GRU (``[streaming]``). Both map (B, 2, T) windows to (speed, logvar) (B,)."""
+    if cfg.decoder == "streaming":
+        return StreamingDecoder(cfg.streaming, input_scale=input_scale, speed_scale=speed_scale)
+    return TCN(
+        cfg.tcn, input_scale=input_scale, speed_scale=speed_scale, precision=cfg.train.precision
+    )
+
+
+def describe_decoder(model: TCN | StreamingDecoder) -> str:
+    if isinstance(model, StreamingDecoder):
+        return describe_streaming(model)
+    return describe(model)
+
+
 def mask_is_learned(mask: Mask) -> bool:
     return any(p.requires_grad for p in mask.parameters())
 
 
 class CodesignModel(nn.Module):
-    """Simulator (mask) + electronics + TCN: ``forward(source, flip, gen) -> speed, logvar``.
+    """Simulator (mask) + electronics + decoder: ``forward(source, flip, gen) -> speed, logvar``.
+
+    ``tcn`` is the run's speed decoder (the paper's TCN or the streaming GRU, see
+    :func:`build_decoder`); the attribute keeps its historical name.
 
     ``source`` is either prepared views (the mask is applied, gradients reach it) or cached
     optical signals (B, T, 4) of a fixed mask. The mask and the TCN live on the training
@@ -97,7 +120,7 @@ class CodesignModel(nn.Module):
     generator, so a seed gives the same noise on any device.
     """
 
-    def __init__(self, tcn: TCN, mask: Mask, cfg: Config):
+    def __init__(self, tcn: TCN | StreamingDecoder, mask: Mask, cfg: Config):
         super().__init__()
         self.tcn = tcn
         self.mask = mask
@@ -609,7 +632,9 @@ def train(
     # ---- model
     tr = cfg.train
     input_scale, speed_scale = tr.input_scale, tr.speed_scale
-    if input_scale == 0 or speed_scale == 0:
+    x0 = None
+    streaming = cfg.decoder == "streaming" and ckpt is None  # its feature norm needs x0
+    if input_scale == 0 or speed_scale == 0 or streaming:
         n0 = min(len(train_sd), 64)
         with torch.no_grad():
             opt0 = train_sd.source(torch.arange(n0))
@@ -626,7 +651,9 @@ def train(
         if speed_scale == 0:
             speed_scale = max(float(top), 1e-3)
     torch.manual_seed(cfg.seed)
-    tcn = TCN(cfg.tcn, input_scale=input_scale, speed_scale=speed_scale, precision=tr.precision)
+    tcn = build_decoder(cfg, input_scale=input_scale, speed_scale=speed_scale)
+    if streaming:
+        tcn.fit_feature_norm(x0)  # fixed for the run, stored with the weights
     if ckpt is not None:
         tcn.load_state_dict(ckpt["model"])
     model = CodesignModel(tcn.to(device), mask.to(device), cfg)
@@ -664,7 +691,7 @@ def train(
         if not resume:
             cfg.save(out / "config.toml")
             atomic_write_text(out / "split.json", ds.split_json())
-        print(describe(model.tcn))
+        print(describe_decoder(model.tcn))
         print(
             f"mask: {mask.kind}, {'learned' if learned else 'fixed'}; data: "
             f"{len(ds.windows['train'])} train / {len(ds.windows['val'])} val / "
@@ -784,6 +811,7 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
         "mask": {k: v for k, v in _mask_values(model.mask).items() if not math.isnan(v)},
         "steps": step,
         "train_windows": len(ds.windows["train"]),
+        "decoder": cfg.decoder,
         "tcn_parameters": model.tcn.num_parameters(),
         "input_scale": float(model.tcn.input_scale),
         "speed_scale": float(model.tcn.speed_scale),
@@ -810,16 +838,45 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
     return metrics
 
 
-def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
-    """The mask + TCN of a finished (or checkpointed) run, in evaluation mode."""
+def load_trained_run(
+    run_dir: str | Path, device: str | torch.device = "cpu"
+) -> tuple[Config, CodesignModel]:
+    """The config and the mask + decoder of a finished (or checkpointed) run (eval mode)."""
     run = Path(run_dir)
     ckpt = load_checkpoint(run / CHECKPOINT)
     cfg = loads_config(ckpt["config"], f"{run / CHECKPOINT}:config")
     mask = build_mask(cfg)
     mask.load_state_dict(ckpt["mask"])
-    tcn = TCN(cfg.tcn)
+    tcn = build_decoder(cfg)
     tcn.load_state_dict(ckpt["model"])
-    return CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
+    return cfg, CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
+
+
+def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
+    """The mask + decoder of a finished (or checkpointed) run, in evaluation mode."""
+    return load_trained_run(run_dir, device)[1]
+
+
+def heldout_windows(
+    run_dir: str | Path, split: str = "test", batch: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """A run's held-out windows as its decoder saw them in the final evaluation: (B, 2, T)
+    zero-mean (s_cos, s_sin) volts through the run's learned masks, the electronics noise
+    drawn as :func:`evaluate` draws it (same seed, same batches), and the targets (B,) m/s.
+    Decoding them gives metrics.json's errors (single-process runs)."""
+    if split not in D.SPLITS:
+        raise ValueError(f"split must be one of {list(D.SPLITS)}, got {split!r}")
+    cfg, model = load_trained_run(run_dir)
+    ds = D.build_dataset(cfg, splits=(split,))
+    sd = make_split_data(ds.windows[split], model.mask, cfg, desc=f"prepare {split}")
+    g = _generator(_seed(cfg.seed, 0, "eval"), _CPU)
+    out = []
+    with torch.no_grad():
+        for i0 in range(0, len(sd), batch):
+            idx = torch.arange(i0, min(len(sd), i0 + batch))
+            x = D.to_windows(model.optical(sd.source(idx)), cfg.electronics, generator=g)
+            out.append(x.numpy())
+    return np.concatenate(out), sd.windows.target.numpy().astype(np.float64)
 
 
 @locks_output_dir("out_dir")

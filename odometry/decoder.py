@@ -30,6 +30,17 @@ class SpeedDecoder(Protocol):
         ...
 
 
+@runtime_checkable
+class StreamingSpeedDecoder(SpeedDecoder, Protocol):
+    """A decoder that also carries its state from sample to sample: one causal estimate per
+    sample of a whole recording (the pipeline uses it in place of re-decoding windows)."""
+
+    def stream(self, s_cos: np.ndarray, s_sin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) s_cos, s_sin in volts at the decoder rate -> (speed (N,) m/s, log-variance
+        (N,)); estimate i uses samples 0..i only."""
+        ...
+
+
 class DecoderError(ValueError):
     """An object given as a speed decoder that does not follow :class:`SpeedDecoder`."""
 

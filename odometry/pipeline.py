@@ -16,7 +16,7 @@ import numpy as np
 
 from optics.trajectory import Trajectory
 
-from .decoder import SpeedDecoder, check_decoder
+from .decoder import SpeedDecoder, StreamingSpeedDecoder, check_decoder
 from .fusion import OdometryError, estimate_gyro_bias, fuse_speed_gyro
 from .logs import RecordingLog
 from .signal_proc import (
@@ -118,9 +118,14 @@ class OdometryResult:
 
 
 def decode_windows(decoder: SpeedDecoder, s_cos, s_sin, end_idx, batch: int = 256):
-    """``decoder``'s (speed, logvar) for the windows ending at ``end_idx``, in batches."""
+    """``decoder``'s (speed, logvar) for the windows ending at ``end_idx``, in batches; a
+    streaming decoder runs once over the whole recording, and its per-sample estimates at
+    ``end_idx`` are taken (its state carried from the start, not reset per window)."""
     decoder = check_decoder(decoder)
     end_idx = np.asarray(end_idx, dtype=np.int64)
+    if isinstance(decoder, StreamingSpeedDecoder):
+        sp, lv = decoder.stream(np.asarray(s_cos), np.asarray(s_sin))
+        return np.asarray(sp, np.float64)[end_idx], np.asarray(lv, np.float64)[end_idx]
     speed = np.empty(end_idx.size)
     logvar = np.empty(end_idx.size)
     for i in range(0, end_idx.size, batch):

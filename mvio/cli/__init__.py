@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES = (
     "simulate",
     "export_mask",
     "check_mask",
+    "export_decoder",
     "evaluate",
     "odometry",
     "train",

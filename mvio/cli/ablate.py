@@ -49,7 +49,7 @@ def register(sub) -> None:
     a.add_argument(
         "--variants",
         help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
-        "no_envelope,analytic",
+        "no_envelope,analytic,streaming",
     )
     a.add_argument(
         "--seeds",
