@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from codesign.signal_proc import extract_windows
 
 from codesign import data as D
 from codesign.inference import load_run_decoder
 from codesign.train import load_trained_run
+from odometry.signal_proc import extract_windows
 from optics.simulator import apply_electronics
 from optics.textures import split_textures
 

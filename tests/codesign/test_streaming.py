@@ -7,7 +7,6 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from codesign.cli import main as mvio
 
 from codesign import stream_ref as R
 from codesign.ablate import variant_config
@@ -31,6 +30,7 @@ from codesign.streaming import (
 )
 from codesign.tcn import TCN, TCNSettings
 from codesign.train import heldout_windows, train
+from mvio.cli import main as mvio
 
 
 def _quadrature(n=400, b=3, seed=0, offset=0.0):
