@@ -16,6 +16,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from optics.electronics import Electronics
 from optics.geometry import SensorGeometry
 from optics.trajectory import Trajectory
 
@@ -40,6 +41,8 @@ class SimLogSettings:
         static_s: seconds at rest at the start (written to ``meta``; the trajectory must
             hold still that long for the gyro bias), >= 0.
         illumination: keyword arguments of :class:`optics.simulator.Illumination`.
+        electronics: gain, read noise, quantisation and clipping of the detector channels
+            (:class:`optics.electronics.Electronics`; default: the published gain).
     """
 
     daq_rate_hz: float = DAQ_RATE_HZ
@@ -50,6 +53,7 @@ class SimLogSettings:
     ref_rate_hz: float = 100.0
     static_s: float = 1.0
     illumination: dict = field(default_factory=dict)
+    electronics: Electronics = Electronics()
 
     def __post_init__(self) -> None:
         if not self.sim_rate_hz >= 500 or not self.daq_rate_hz > self.sim_rate_hz:
@@ -79,7 +83,7 @@ def simulate_log(
     import torch
     from scipy.signal import resample_poly
 
-    from optics.simulator import Electronics, Illumination, finish, simulate
+    from optics.simulator import Illumination, finish, simulate
 
     s = settings or SimLogSettings()
     geometry = geometry or SensorGeometry()
@@ -111,7 +115,7 @@ def simulate_log(
         up = up * (1 + s.flicker * np.sin(2 * np.pi * s.mains_hz * t + phase))[:, None]
     gen = torch.Generator().manual_seed(int(seed) % 2**31)
     with torch.no_grad():
-        volts = finish(torch.from_numpy(up)[None], torch.from_numpy(t)[None], Electronics(), gen)
+        volts = finish(torch.from_numpy(up)[None], torch.from_numpy(t)[None], s.electronics, gen)
     detectors = volts.detectors_v[0].double().numpy()
     gt, gw = simulate_gyro(traj, s.gyro, seed=int(seed) + 1)
     ref = traj.resample(s.ref_rate_hz)

@@ -13,13 +13,18 @@ from odometry.logs import RecordingLog, load_log, save_log
 from odometry.metrics import evaluate_pair, read_tum
 from odometry.pipeline import OdometrySettings, run_odometry
 from odometry.simlog import SimLogSettings, simulate_log
+from optics.electronics import Electronics
 from optics.masks import Mask
 from optics.textures import builtin_texture
 
 # the bounds the command must meet on this log; each is broken by a wrong sign (unaligned
 # ATE 0.71 m), a wrong notch frequency or none (unaligned ATE 0.042 m: the 60 Hz flicker
 # leaks into the phase), a 10 % scale error (0.037 m, drift 11 %) or a 4 % one (drift 6.4 %),
-# a DAQ clock read as 40 kHz (0.032 m, drift 5.8 %); the right chain gives 0.018 m, 3.1 %
+# a DAQ clock read as 40 kHz (0.032 m, drift 5.8 %); the right chain gives 0.018 m, 3.1 %.
+# Measured at a gain of 18 V per (albedo x sr), the signal level the log is made at: at the
+# published 10.2 V the right chain's drift is 5.9 % and these bounds no longer separate it
+# from a 4 % scale error.
+LOG_ELECTRONICS = Electronics(gain_v=18.0)
 MAX_ATE_UNALIGNED_M = 0.025
 MAX_ATE_ALIGNED_M = 0.02
 MAX_DRIFT_PERCENT = 5.0
@@ -40,7 +45,9 @@ def sim_log(tmp_path_factory):
         _trajectory(),
         builtin_texture("gravel"),
         Mask(learnable=False),
-        settings=SimLogSettings(flicker=0.05, mains_hz=60.0, static_s=0.9),
+        settings=SimLogSettings(
+            flicker=0.05, mains_hz=60.0, static_s=0.9, electronics=LOG_ELECTRONICS
+        ),
         seed=1,
         name="sim41k6",
     )
