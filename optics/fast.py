@@ -26,8 +26,17 @@ import torch.nn.functional as F
 from .geometry import SensorGeometry
 from .illumination import Illumination
 from .masks import Mask
-from .sampling import as_poses, ground_list, rasterise, sample_grid, sensor_origin_world
+from .sampling import (
+    as_poses,
+    ground_list,
+    rasterise,
+    sample_grid,
+    sample_points,
+    sensor_origin_world,
+    widened_radius,
+)
 from .settings import OpticsSettings, SettingsError, check_fast_sampling, film_count
+from .terrain import cast_view, clearance_m, ground_shape
 from .weights import (
     BlurredProfiles,
     band_weights_y,
@@ -226,32 +235,55 @@ def prepare(
     geometry: SensorGeometry,
     optics: OpticsSettings = OpticsSettings(),
     illumination: Illumination = Illumination(),
+    terrain=None,
+    attitude=None,
+    terrain_model: str = "plane",
 ) -> PreparedViews:
     """Sample the ground for a batch of windows once (fast path, no gradient).
 
     The result depends on the mask only through its band layout (``mask.band_edges``), so it
     can be reused for any parameter values of the same mask kind: cache it across epochs.
+
+    ``terrain`` (a :class:`optics.terrain.HeightField` or one per window) and ``attitude``
+    ((T, 2) or (B, T, 2) pitch_rad, roll_rad) shape the ground and tilt the chassis: each
+    detector then samples its own grid (the rays from its photodiode through the grid's mask
+    points, cast onto the ground: 4x the texture lookups, the same contraction), and the
+    light is evaluated at the hits. ``terrain_model``: ``plane`` (default; every ray of
+    detector k meets the ground's tangent plane under q_k, one exact cast per detector and
+    step) or ``rays`` (every grid ray cast onto the height field, as the reference path).
+    Without terrain (or with a flat one) and with zero attitude this is the planar model,
+    bit for bit.
     """
     poses = as_poses(poses, mask.device)
-    geometry.check_height(poses[..., 4].cpu().numpy())
     if mask.kind != "freeform":
         check_fast_sampling(float(mask.xi0.detach()), optics)
     bsz, t_len, _ = poses.shape
     grounds = ground_list(ground, bsz)
     f = geometry.mask_distance_m
     h = poses[..., 4]
+    centres = sensor_origin_world(poses, geometry)
+    shape = None
+    if terrain is not None or attitude is not None:
+        g0, _ = fast_grid(geometry, optics, float((f + h.min()) / f), poses.device)
+        radius0 = 1.5 * math.sqrt(2) * float(g0.abs().max()) * (f + h.amax(dim=1)) / f
+        shape = ground_shape(terrain, attitude, poses, centres, radius0, terrain_model)
+        if shape is not None:
+            h = clearance_m(shape, poses, centres)  # parametrises the grid (optics.terrain)
+    geometry.check_height(h.cpu().numpy())
     s_min = float((f + h.min()) / f)
     # the grid covers the batch's lowest height (grids of other batches are nested: concat)
     g, pitch = fast_grid(geometry, optics, s_min, poses.device)
     ng = g.numel()
-    centres = sensor_origin_world(poses, geometry)
     ref_pitch = geometry.mask_side_m / optics.view_resolution
     sw_min = (f + h.amin(dim=1)) / f  # per window
     sw_max = (f + h.amax(dim=1)) / f
+    radius = math.sqrt(2) * float(g.abs().max()) * sw_max
+    if shape is not None:
+        radius = widened_radius(radius, 0.5 * ref_pitch * sw_min, 1.5)
     raster = rasterise(
         grounds,
         centres,
-        math.sqrt(2) * float(g.abs().max()) * sw_max,
+        radius,
         0.5 * ref_pitch * sw_min,
         0.5 / (pitch * sw_max),
     )
@@ -314,7 +346,17 @@ def prepare(
         for t0 in range(0, t_len, optics.time_chunk):
             sl = slice(t0, min(t_len, t0 + optics.time_chunk))
             p = poses[:, sl]
-            sc = (f + p[..., 4]) / f  # (B, t)
+            sc = (f + h[:, sl]) / f  # (B, t)
+            bt = sc.numel()
+            lhs = hg.lerp(cyq, sl).reshape(bt, -1, ng)
+            if shape is not None:
+                samp = _shaped_samples(
+                    shape, poses, h, sl, centres, raster, g, geometry, illumination
+                )
+                inner = torch.matmul(lhs.view(bt, 4, -1, ng), samp.view(bt, 4, ng, ng))
+                inner = inner.reshape(*sc.shape, 4, rf, q_count, ng)
+                torch.sum(inner * hg.lerp(u, sl)[:, :, :, None], dim=4, out=profiles[:, sl])
+                continue
             samp = sample_grid(raster, g, g, sc, p[..., 3], centres[:, sl], grid_buf)
             if not illumination.uniform:
                 e = illumination.ambient * (1.0 if sky is None else hg.lerp(sky, sl))
@@ -327,8 +369,6 @@ def prepare(
             elif illumination.ambient != 1.0:
                 samp = samp * illumination.ambient
             # D Omega ~= sum_q u_q(x) v_q(y): P_{k,r}(x) = sum_q u_q(x) sum_y S(y, x) v_q(y) beta
-            bt = sc.numel()
-            lhs = hg.lerp(cyq, sl).reshape(bt, -1, ng)
             inner = torch.bmm(lhs, samp.reshape(bt, ng, ng))  # (bt, 4 F R Q, nx)
             inner = inner.reshape(*sc.shape, 4, rf, q_count, ng)
             torch.sum(inner * hg.lerp(u, sl)[:, :, :, None], dim=4, out=profiles[:, sl])
@@ -340,6 +380,29 @@ def prepare(
     return PreparedViews(
         profiles, h.clone(), g, poses[..., 0].clone(), geometry, r_count, mask.kind, optics.blur, xt
     )
+
+
+def _shaped_samples(shape, poses, h, sl, centres, raster, g, geometry, illumination):
+    """(B, t, 4, ny, nx) each detector's ground samples on the grid: node (g_x, g_y) is its
+    mask point m with m - q_k = g - q_k / s, s = (f + h) / f with h the clearance (on a
+    level plane below an untilted chassis: the shared grid s g of the planar model)."""
+    f = geometry.mask_distance_m
+    p = poses[:, sl]
+    sc = ((f + h[:, sl]) / f)[..., None, None]
+    rot = shape.rotation(poses, sl)
+    o3 = (centres[:, sl, 0], centres[:, sl, 1], p[..., 4])
+    out = []
+    for qx, qy in geometry.photodiode_xy_m.tolist():
+        lx = g[None, None, None, :] - qx / sc
+        ly = g[None, None, :, None] - qy / sc
+        wx, wy, pc, nc = cast_view(shape, rot, o3, (qx, qy), f, lx, ly)
+        s = sample_points(raster, wx, wy)
+        if not illumination.uniform:
+            s = s * illumination.irradiance_at(pc, nc, geometry).float()
+        elif illumination.ambient != 1.0:
+            s = s * illumination.ambient
+        out.append(s)
+    return torch.stack(out, 2)
 
 
 def signals_from_prepared(

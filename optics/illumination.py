@@ -153,6 +153,39 @@ class Illumination:
             out = out + lobe * cos_g / r2
         return self.led_irradiance * z0 * z0 * out / len(pts)
 
+    def led_field_at(self, p, n, h_nom: float) -> torch.Tensor:
+        """The LED's relative irradiance at chassis-frame points p = (x, y, z) (z relative to
+        the mask plane, negative below it) of a ground whose unit normal is n = (x, y, z)
+        (the terrain's slope and the chassis attitude): the formula of :meth:`led_field`
+        with cos(theta_g) = n . v / r. For p = (gx, gy, -h), n = (0, 0, 1) it is
+        :meth:`led_field`."""
+        pts, axis = self.led_points()
+        m = self.led_exponent
+        z0 = h_nom + self.led_height_above_mask_m
+        out = torch.zeros_like(p[0])
+        for ex, ey, ez in pts:
+            vx, vy, vz = ex - p[0], ey - p[1], ez - p[2]  # ground point -> emitter
+            r2 = vx * vx + vy * vy + vz * vz
+            r = torch.sqrt(r2)
+            cos_g = ((n[0] * vx + n[1] * vy + n[2] * vz) / r).clamp_min(0.0)
+            cos_l = (-(axis[0] * vx + axis[1] * vy + axis[2] * vz) / r).clamp_min(0.0)
+            lobe = cos_l**m if m != 1 else cos_l
+            out = out + lobe * cos_g / r2
+        return self.led_irradiance * z0 * z0 * out / len(pts)
+
+    def irradiance_at(self, p, n, geometry: SensorGeometry) -> torch.Tensor:
+        """Ground irradiance at chassis-frame points p with unit normals n (see
+        :meth:`led_field_at`). The sky fraction is the housing box's (exact in the chassis
+        frame) from a ground element facing the chassis's +z: the normal's tilt changes it
+        at first order only through the box's small solid angle, and a tilt changes an
+        azimuthally symmetric open sky's irradiance at second order (1 - O(slope^2))."""
+        e = torch.full_like(p[0], self.ambient)
+        if self.shadow_half_side_m > 0 and self.ambient > 0:
+            e = e * self.sky_fraction(p[0], p[1], -p[2], geometry.mask_distance_m)
+        if self.led_irradiance > 0:
+            e = e + self.led_field_at(p, n, geometry.h_nom_m)
+        return e
+
     def sky_fraction(self, gx, gy, h, mask_distance_m: float) -> torch.Tensor:
         """V: fraction of a uniform sky reaching ground points past the housing box."""
         if self.shadow_half_side_m == 0:

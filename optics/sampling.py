@@ -87,6 +87,13 @@ def rasterise(
     return Raster(image, lo[:, 0].clone(), lo[:, 1].clone(), pitch_m, nx, ny)
 
 
+def widened_radius(radius_m: torch.Tensor, pitch_m: torch.Tensor, factor: float) -> torch.Tensor:
+    """radius x ~factor, grown by whole raster pitches: the raster's nodes stay where they
+    were, so a wider raster gives the same samples (a tilted or undulating footprint reaches
+    further than a level one; its model must not move the nodes under a level one)."""
+    return radius_m + torch.ceil((factor - 1.0) * radius_m / pitch_m) * pitch_m
+
+
 def sample_grid(
     raster: Raster,
     xs: torch.Tensor,
@@ -148,3 +155,18 @@ def ground_list(ground, b: int) -> list[Ground]:
         if not isinstance(g, Ground):
             raise SettingsError(f"ground must be a Texture/TileMosaic, got {type(g).__name__}")
     return gl
+
+
+def sample_points(raster: Raster, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Bilinear raster samples at arbitrary world points x, y of shape (B, ...)."""
+    b = x.shape[0]
+    sh = [b] + [1] * (x.ndim - 1)
+    gx = (x - raster.x0.view(sh)) * (2.0 / (raster.pitch * (raster.nx - 1))).view(sh) - 1.0
+    gy = (y - raster.y0.view(sh)) * (2.0 / (raster.pitch * (raster.ny - 1))).view(sh) - 1.0
+    if bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
+        raise SettingsError("a view reaches beyond the ground raster (its margin is too small)")
+    grid = torch.stack([gx, gy], -1).float().reshape(b, -1, 1, 2)
+    out = F.grid_sample(
+        raster.image, grid, mode="bilinear", padding_mode="border", align_corners=True
+    )
+    return out.reshape(x.shape)

@@ -152,6 +152,9 @@ def simulate(
     illumination: Illumination = Illumination(),
     path: str = "fast",
     generator: torch.Generator | None = None,
+    terrain=None,
+    attitude=None,
+    terrain_model: str = "plane",
 ) -> SimulationResult:
     """Detector signals for poses (t, x, y, yaw, h) over a ground, through a mask.
 
@@ -162,6 +165,14 @@ def simulate(
         geometry: sensor geometry (default: :class:`SensorGeometry`).
         path: ``"fast"`` or ``"reference"``.
         generator: RNG for the electronics noise.
+        terrain: the ground's shape, a :class:`optics.terrain.HeightField` (or one per
+            window); None: the plane z = 0. Poses' h is then above the datum z = 0.
+        attitude: (T, 2) or (B, T, 2) chassis (pitch_rad, roll_rad), R = Rz(yaw) Ry(pitch)
+            Rx(roll) about the mask plane's centre (pitch > 0: nose down; roll > 0: left side
+            up); None: level.
+        terrain_model: fast path only: ``plane`` (each detector's rays meet the tangent
+            plane of the ground below it) or ``rays`` (every ray cast onto the height
+            field, as the reference path always does).
     """
     geometry = geometry or SensorGeometry()
     if path not in PATHS:
@@ -169,9 +180,13 @@ def simulate(
     p = as_poses(poses, mask.device)
     if path == "reference":
         grounds = ground_list(ground, p.shape[0])
-        optical = reference_signals(p, grounds, mask, geometry, optics, illumination)
+        optical = reference_signals(
+            p, grounds, mask, geometry, optics, illumination, terrain, attitude
+        )
     else:
-        prep = prepare(p, ground, mask, geometry, optics, illumination)
+        prep = prepare(
+            p, ground, mask, geometry, optics, illumination, terrain, attitude, terrain_model
+        )
         optical = signals_from_prepared(prep, mask, optics)
     return finish(optical, p[..., 0], electronics, generator)
 

@@ -1,0 +1,500 @@
+"""The ground's shape and the chassis attitude: height fields, rotations, ray casting.
+
+Conventions (DESIGN.md's frames, and ``scenes.scene.world_from_sensor``, the rendered rig):
+
+* World frame: z up; the ground is the surface z = H(x, y) (the planar model: H = 0). The
+  pose's h is the height of the mask plane's centre above the datum z = 0, *not* above the
+  local ground, so a trajectory over terrain gives the chassis height it actually has.
+* Chassis frame C: origin at the mask plane's centre, x forward, y left, z up; the
+  photodiode k sits at (q_k, f), the mask point m at (m, 0). p_world = R p_C + o with
+  o = (sensor centre x, y, h) and R = Rz(yaw) Ry(pitch) Rx(roll): pitch > 0 puts the nose
+  (+x) down, roll > 0 lifts the left side (+y). Attitudes are (pitch_rad, roll_rad) per time
+  step, (T, 2) or (B, T, 2).
+
+:class:`HeightField` is the one definition of an undulating ground: ``scenes`` meshes its
+rendered ground from :meth:`HeightField.height` (``scenes.config.Terrain.height_field``), the
+simulator's two paths look it up on a raster of heights and slopes (:func:`rasterise_terrain`)
+and cast rays onto it (:func:`intersect_rays`, exact for the bilinear surface through the
+raster nodes) or onto its local tangent plane (:func:`intersect_plane`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .settings import SettingsError, check_range
+
+GAUSSIAN_MODES = 256  # cosines of the spectral synthesis (the scene's mesh uses the same)
+MAX_ATTITUDE_RAD = 0.5  # |pitch|, |roll| bound: every ray of the view still points down
+
+
+@dataclass(frozen=True, eq=False)
+class HeightField:
+    """A ground height field z = H(x, y), world frame, m.
+
+    Two kinds (build them with :meth:`gaussian` or :meth:`from_array`):
+
+    * ``gaussian``: a stationary Gaussian-correlated random field by spectral synthesis,
+      exactly the scene's undulating ground: 256 cosines with wave vectors drawn from a
+      Gaussian of standard deviation 2 pi / wavelength_m per axis and uniform phases, from
+      ``seed`` (numpy ``default_rng``), scaled to r.m.s. ``amplitude_m``. With ``extent_m``
+      (x0, x1, y0, y1) it is tapered to 0 by a smoothstep over 2 wavelengths inside the
+      border and is 0 outside (the rendered mesh's taper). Heights and slopes are analytic.
+    * ``array``: samples ``heights_m[i, j]`` at (x0 + j spacing, y0 + i spacing), bilinear in
+      between; beyond the array the edge value holds (slope 0 across the edge).
+
+    Attributes:
+        amplitude_m: r.m.s. height, m, >= 0 (gaussian). wavelength_m: > 0 (gaussian).
+        seed: random field seed (gaussian). extent_m: taper region or None (gaussian).
+        heights_m: (ny, nx) float64 samples (array). origin_m: world (x, y) of sample [0, 0].
+        spacing_m: sample spacing of the array, m, > 0.
+        raster_pitch_m: spacing of the raster of heights and slopes the simulator looks the
+            ground up on, m, in (0, 0.01] (gaussian; an array is looked up on its own
+            samples). Bilinear error ~ pitch^2 / 8 |H''|: at 0.25 mm and the calibration's
+            8 mm r.m.s. / 5 cm field (|H''| ~ 300 / m r.m.s.) about 2 um.
+    """
+
+    kind: str
+    amplitude_m: float = 0.0
+    wavelength_m: float = 0.05
+    seed: int = 0
+    extent_m: tuple[float, float, float, float] | None = None
+    heights_m: np.ndarray | None = None
+    origin_m: tuple[float, float] = (0.0, 0.0)
+    spacing_m: float = 1e-3
+    raster_pitch_m: float = 0.25e-3
+
+    @classmethod
+    def gaussian(
+        cls,
+        amplitude_m: float,
+        wavelength_m: float,
+        seed: int = 0,
+        extent_m: tuple[float, float, float, float] | None = None,
+        raster_pitch_m: float = 0.25e-3,
+    ) -> HeightField:
+        n = cls.__name__
+        check_range(n, "amplitude_m", amplitude_m, 0, None)
+        check_range(n, "wavelength_m", wavelength_m, 0, None, lo_open=True)
+        check_range(n, "raster_pitch_m", raster_pitch_m, 0, 0.01, lo_open=True)
+        if extent_m is not None:
+            x0, x1, y0, y1 = (float(v) for v in extent_m)
+            if not (x1 > x0 and y1 > y0):
+                raise SettingsError(
+                    f"HeightField.extent_m must be (x0, x1, y0, y1), got {extent_m!r}"
+                )
+            extent_m = (x0, x1, y0, y1)
+        return cls(
+            "gaussian",
+            float(amplitude_m),
+            float(wavelength_m),
+            int(seed),
+            extent_m,
+            raster_pitch_m=float(raster_pitch_m),
+        )
+
+    @classmethod
+    def from_array(
+        cls, heights_m, origin_m: tuple[float, float] = (0.0, 0.0), spacing_m: float = 1e-3
+    ) -> HeightField:
+        z = np.asarray(heights_m, dtype=np.float64)
+        if z.ndim != 2 or min(z.shape) < 2:
+            raise SettingsError(
+                f"HeightField heights_m must be (ny, nx), ny, nx >= 2; got {z.shape}"
+            )
+        if not np.isfinite(z).all():
+            raise SettingsError("HeightField heights_m contains non-finite values")
+        check_range(cls.__name__, "spacing_m", spacing_m, 0, None, lo_open=True)
+        if len(origin_m) != 2 or not all(math.isfinite(float(v)) for v in origin_m):
+            raise SettingsError(f"HeightField origin_m must be finite (x, y), got {origin_m!r}")
+        o = (float(origin_m[0]), float(origin_m[1]))
+        return cls("array", heights_m=z, origin_m=o, spacing_m=float(spacing_m))
+
+    @property
+    def flat(self) -> bool:
+        """True when H = 0 everywhere."""
+        if self.kind == "gaussian":
+            return self.amplitude_m == 0.0
+        return not np.any(self.heights_m)
+
+    def _modes(self):
+        rng = np.random.default_rng(self.seed)
+        k = rng.standard_normal((GAUSSIAN_MODES, 2)) * (2.0 * math.pi / self.wavelength_m)
+        phase = rng.uniform(0, 2 * math.pi, GAUSSIAN_MODES)
+        return k, phase
+
+    def _taper(self, v, a, b):
+        """Smoothstep s(d) = d^2 (3 - 2 d), d = clip(distance to the border / ramp), and s'."""
+        ramp = 2.0 * self.wavelength_m
+        d = np.minimum(v - a, b - v)
+        c = np.clip(d / ramp, 0.0, 1.0)
+        inside = (d > 0) & (d < ramp)
+        sign = np.where(v - a < b - v, 1.0, -1.0)
+        return c**2 * (3 - 2 * c), np.where(inside, 6 * c * (1 - c) / ramp * sign, 0.0)
+
+    def height(self, x, y) -> np.ndarray:
+        """H(x, y), m, float64, at world points (numpy arrays, broadcast)."""
+        return self.height_slope(x, y)[0]
+
+    def height_slope(self, x, y, slope: bool = True):
+        """(H, dH/dx, dH/dy) at world points (numpy float64; slopes None if not ``slope``)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        shape = np.broadcast(x, y).shape
+        if self.kind == "array":
+            return self._array_height_slope(np.broadcast_to(x, shape), np.broadcast_to(y, shape))
+        z = np.zeros(shape)
+        if self.amplitude_m == 0.0:
+            return z, (z.copy() if slope else None), (z.copy() if slope else None)
+        k, phase = self._modes()
+        zx = np.zeros(shape) if slope else None
+        zy = np.zeros(shape) if slope else None
+        for i in range(GAUSSIAN_MODES):  # the order of the scene's historical loop: same bits
+            arg = k[i, 0] * x + k[i, 1] * y + phase[i]
+            z += np.cos(arg)
+            if slope:
+                s = np.sin(arg)
+                zx -= k[i, 0] * s
+                zy -= k[i, 1] * s
+        a = self.amplitude_m * math.sqrt(2.0 / GAUSSIAN_MODES)
+        z = a * z
+        if slope:
+            zx, zy = a * zx, a * zy
+        if self.extent_m is not None:
+            x0, x1, y0, y1 = self.extent_m
+            tx, dtx = self._taper(x, x0, x1)
+            ty, dty = self._taper(y, y0, y1)
+            if slope:
+                zx = zx * tx * ty + z * dtx * ty
+                zy = zy * tx * ty + z * tx * dty
+            z = z * tx * ty
+        return z, zx, zy
+
+    def _array_height_slope(self, x, y):
+        z = self.heights_m
+        ny, nx = z.shape
+        u = np.clip((x - self.origin_m[0]) / self.spacing_m, 0, nx - 1)
+        v = np.clip((y - self.origin_m[1]) / self.spacing_m, 0, ny - 1)
+        j = np.minimum(np.floor(u).astype(np.int64), nx - 2)
+        i = np.minimum(np.floor(v).astype(np.int64), ny - 2)
+        fu, fv = u - j, v - i
+        z00, z01, z10, z11 = z[i, j], z[i, j + 1], z[i + 1, j], z[i + 1, j + 1]
+        h = (1 - fv) * ((1 - fu) * z00 + fu * z01) + fv * ((1 - fu) * z10 + fu * z11)
+        ex = ((x - self.origin_m[0]) / self.spacing_m > 0) & (u < nx - 1)
+        ey = ((y - self.origin_m[1]) / self.spacing_m > 0) & (v < ny - 1)
+        hx = ((1 - fv) * (z01 - z00) + fv * (z11 - z10)) / self.spacing_m * ex
+        hy = ((1 - fu) * (z10 - z00) + fu * (z11 - z01)) / self.spacing_m * ey
+        return h, hx, hy
+
+
+@dataclass(frozen=True)
+class TerrainRaster:
+    """Heights and slopes of one height field per window on a regular world grid.
+
+    image: (B, 3, ny, nx) float64 channels H, dH/dx, dH/dy at x = x0 + j pitch,
+    y = y0 + i pitch; x0, y0, pitch: (B,) float64.
+    """
+
+    image: torch.Tensor
+    x0: torch.Tensor
+    y0: torch.Tensor
+    pitch: torch.Tensor
+    bounded: bool = True  # raise for points beyond it (an array field: its edge value holds)
+
+    def lookup(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """(3, B, ...) bilinear H, H_x, H_y at world points x, y of shape (B, ...)."""
+        b = x.shape[0]
+        ny, nx = self.image.shape[-2:]
+        sh = [b] + [1] * (x.ndim - 1)
+        gx = (x - self.x0.view(sh)) * (2.0 / (self.pitch * (nx - 1))).view(sh) - 1.0
+        gy = (y - self.y0.view(sh)) * (2.0 / (self.pitch * (ny - 1))).view(sh) - 1.0
+        if self.bounded and bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
+            raise SettingsError(
+                "a ray meets the ground outside the terrain raster (the footprint is larger "
+                "than the raster's margin: a steeper tilt or terrain than it was made for)"
+            )
+        grid = torch.stack([gx, gy], -1).reshape(b, -1, 1, 2).to(self.image.dtype)
+        out = F.grid_sample(
+            self.image, grid, mode="bilinear", padding_mode="border", align_corners=True
+        )
+        return out[..., 0].permute(1, 0, 2).reshape(3, *x.shape)
+
+
+def terrain_list(terrain, b: int) -> list[HeightField]:
+    """One height field per window (the same one repeated, or a sequence of B)."""
+    if isinstance(terrain, HeightField):
+        return [terrain] * b
+    tl = list(terrain)
+    if len(tl) != b:
+        raise SettingsError(f"got {len(tl)} height fields for {b} windows")
+    for t in tl:
+        if not isinstance(t, HeightField):
+            raise SettingsError(f"terrain must be a HeightField, got {type(t).__name__}")
+    return tl
+
+
+def rasterise_terrain(
+    fields: Sequence[HeightField], centres: torch.Tensor, radius_m: torch.Tensor | float
+) -> TerrainRaster:
+    """Rasters of heights and slopes covering every sensor position +- radius, per window.
+
+    A gaussian field is sampled at its ``raster_pitch_m`` (analytic heights and slopes at the
+    nodes); an array field is its own raster (slopes: the bilinear surface's, central)."""
+    b = centres.shape[0]
+    dev = centres.device
+    if all(f.kind == "array" for f in fields) and all(f is fields[0] for f in fields):
+        f0 = fields[0]
+        z = f0.heights_m
+        gy, gx = np.gradient(z, f0.spacing_m)
+        img = torch.from_numpy(np.stack([z, gx, gy])[None]).to(dev).expand(b, -1, -1, -1)
+        full = torch.full((b,), 1.0, dtype=torch.float64, device=dev)
+        x0, y0 = full * f0.origin_m[0], full * f0.origin_m[1]
+        return TerrainRaster(img, x0, y0, full * f0.spacing_m, bounded=False)
+    if any(f.kind == "array" for f in fields):
+        raise SettingsError("per-window array height fields must be one shared HeightField")
+    pitch = torch.tensor([f.raster_pitch_m for f in fields], dtype=torch.float64, device=dev)
+    radius = torch.as_tensor(radius_m, dtype=torch.float64, device=dev).expand(b)
+    margin = (radius + 2 * pitch)[:, None]
+    lo = centres.amin(dim=1) - margin
+    hi = centres.amax(dim=1) + margin
+    n = torch.ceil((hi - lo) / pitch[:, None]).to(torch.int64) + 1
+    nx, ny = int(n[:, 0].max()), int(n[:, 1].max())
+    if nx * ny * b > 60_000_000:
+        raise SettingsError(
+            f"terrain raster of {b} x {ny} x {nx} nodes is too large: raise raster_pitch_m "
+            "or simulate shorter windows"
+        )
+    img = np.empty((b, 3, ny, nx))
+    for i, f in enumerate(fields):
+        xs = float(lo[i, 0]) + float(pitch[i]) * np.arange(nx)
+        ys = float(lo[i, 1]) + float(pitch[i]) * np.arange(ny)
+        img[i] = np.stack(f.height_slope(xs[None, :], ys[:, None]))
+    return TerrainRaster(torch.from_numpy(img).to(dev), lo[:, 0].clone(), lo[:, 1].clone(), pitch)
+
+
+def as_attitude(attitude, shape: tuple[int, int], device) -> torch.Tensor:
+    """(B, T, 2) float64 (pitch_rad, roll_rad), checked; ``None`` gives zeros."""
+    if attitude is None:
+        return torch.zeros(*shape, 2, dtype=torch.float64, device=device)
+    a = torch.as_tensor(attitude, dtype=torch.float64).to(device)
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3 or a.shape[-1] != 2 or a.shape[1] != shape[1] or a.shape[0] not in (1, shape[0]):
+        raise SettingsError(
+            f"attitude must be (T, 2) or (B, T, 2) of pitch_rad, roll_rad for poses of shape "
+            f"{shape}; got {tuple(a.shape)}"
+        )
+    if not torch.isfinite(a).all():
+        raise SettingsError("attitude contains non-finite values")
+    worst = float(a.abs().max())
+    if worst > MAX_ATTITUDE_RAD:
+        raise SettingsError(
+            f"attitude: |pitch|, |roll| must be <= {MAX_ATTITUDE_RAD} rad, got {worst!r}"
+        )
+    return a.expand(shape[0], -1, -1)
+
+
+def rotation(yaw: torch.Tensor, pitch: torch.Tensor, roll: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) R = Rz(yaw) Ry(pitch) Rx(roll) (the scene's world_from_sensor)."""
+    cy, sy = torch.cos(yaw), torch.sin(yaw)
+    cp, sp = torch.cos(pitch), torch.sin(pitch)
+    cr, sr = torch.cos(roll), torch.sin(roll)
+    return torch.stack(
+        [
+            torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            torch.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+def apply(rot: torch.Tensor, v: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """R v for rot (B, t, 3, 3) and components v_i (B, t, ...): three tensors."""
+    extra = v[0].ndim - 2
+    r = rot.view(*rot.shape[:2], *[1] * extra, 3, 3)
+    return [r[..., i, 0] * v[0] + r[..., i, 1] * v[1] + r[..., i, 2] * v[2] for i in range(3)]
+
+
+def apply_t(rot: torch.Tensor, v: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """R^T v (world to chassis directions)."""
+    extra = v[0].ndim - 2
+    r = rot.view(*rot.shape[:2], *[1] * extra, 3, 3)
+    return [r[..., 0, i] * v[0] + r[..., 1, i] * v[1] + r[..., 2, i] * v[2] for i in range(3)]
+
+
+def intersect_rays(
+    raster: TerrainRaster,
+    origin: Sequence[torch.Tensor],
+    direction: Sequence[torch.Tensor],
+    tol_m: float = 1e-9,
+    max_iterations: int = 30,
+) -> tuple[torch.Tensor, ...]:
+    """Where rays origin + tau direction (world, components (B, ...)) meet z = H(x, y).
+
+    Newton on G(tau) = o_z + tau d_z - H(o_xy + tau d_xy) from the datum's tau, with
+    G' = d_z - grad H . d_xy bounded away from 0 (grazing rays take damped steps). Returns
+    (x, y, z, tau, H_x, H_y) at the hit. Occlusion by a nearer crest is not modelled: the
+    root found is the one Newton reaches from the datum (the first for slopes |grad H| below
+    the rays' |d_z| / |d_xy| >= 1.2 on the own films). Raises :class:`SettingsError` when a
+    ray has not converged to ``tol_m`` or hits at or above its origin.
+    """
+    ox, oy, oz = origin
+    dx, dy, dz = direction
+    tau = -oz / dz
+    for _ in range(max_iterations):
+        x, y = ox + tau * dx, oy + tau * dy
+        h, hx, hy = raster.lookup(x, y)
+        g = oz + tau * dz - h
+        if float(g.abs().max()) < tol_m:
+            break
+        dg = torch.minimum(dz - hx * dx - hy * dy, 0.2 * dz)
+        tau = tau - g / dg
+    else:
+        raise SettingsError(
+            f"ray-terrain intersection did not converge: residual {float(g.abs().max())!r} m "
+            f"after {max_iterations} iterations (grazing rays on too steep a terrain)"
+        )
+    if bool((tau <= 0).any()):
+        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
+    x, y = ox + tau * dx, oy + tau * dy
+    return x, y, oz + tau * dz, tau, hx, hy
+
+
+def intersect_plane(
+    point: Sequence[torch.Tensor],
+    slope: Sequence[torch.Tensor],
+    origin: Sequence[torch.Tensor],
+    direction: Sequence[torch.Tensor],
+) -> tuple[torch.Tensor, ...]:
+    """Rays (world, components (B, ...)) on the plane through ``point`` with slopes
+    (H_x, H_y): n = (-H_x, -H_y, 1), tau = n . (point - origin) / n . d. All arguments
+    broadcast; returns (x, y, z, tau)."""
+    px, py, pz = point
+    sx, sy = slope
+    ox, oy, oz = origin
+    dx, dy, dz = direction
+    num = -sx * (px - ox) - sy * (py - oy) + (pz - oz)
+    den = -sx * dx - sy * dy + dz
+    tau = num / torch.minimum(den, 0.2 * dz)
+    if bool((tau <= 0).any()):
+        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
+    return ox + tau * dx, oy + tau * dy, oz + tau * dz, tau
+
+
+TERRAIN_MODELS = ("rays", "plane")
+
+
+@dataclass(frozen=True)
+class GroundShape:
+    """The ground's shape and the chassis attitude for one batch of windows (checked).
+
+    terrain: the height-field raster, or None (the plane z = 0); attitude: (B, T, 2)
+    (pitch_rad, roll_rad); model: ``rays`` (every ray meets the bilinear height field) or
+    ``plane`` (every ray of detector k meets the tangent plane of the ground where the ray
+    from q_k straight down the chassis's -z meets it: one exact cast per detector and step).
+    """
+
+    terrain: TerrainRaster | None
+    attitude: torch.Tensor
+    model: str = "rays"
+
+    def rotation(self, poses: torch.Tensor, sl: slice) -> torch.Tensor:
+        return rotation(poses[:, sl, 3], self.attitude[:, sl, 0], self.attitude[:, sl, 1])
+
+
+def ground_shape(
+    terrain, attitude, poses: torch.Tensor, centres: torch.Tensor, radius_m, model: str = "rays"
+) -> GroundShape | None:
+    """The checked shape of the ground and chassis for poses (B, T, 5), or None where the
+    planar model is exact: no terrain (or a flat one) and zero attitude."""
+    if model not in TERRAIN_MODELS:
+        raise SettingsError(f"terrain model must be one of {TERRAIN_MODELS}, got {model!r}")
+    bsz, t_len = poses.shape[:2]
+    att = as_attitude(attitude, (bsz, t_len), poses.device)
+    fields = None if terrain is None else terrain_list(terrain, bsz)
+    if fields is not None and all(f.flat for f in fields):
+        fields = None
+    if fields is None and not bool(att.any()):
+        return None
+    raster = None if fields is None else rasterise_terrain(fields, centres, radius_m)
+    return GroundShape(raster, att, model)
+
+
+def cast_view(
+    shape: GroundShape,
+    rot: torch.Tensor,
+    origin: Sequence[torch.Tensor],
+    q: Sequence[float],
+    f: float,
+    lx: torch.Tensor,
+    ly: torch.Tensor,
+):
+    """Rays from photodiode (q, f) along chassis directions (lx, ly, -f) onto the ground.
+
+    rot (B, t, 3, 3); origin: world (x, y, h) of the mask plane's centre, each (B, t); lx,
+    ly (B or 1, t or 1, ...) broadcast to (B, t, ...). Returns the world hit (x, y), the hit
+    p = (x, y, z) and the ground's unit normal n in the chassis frame (for the light)."""
+    b, t = rot.shape[:2]
+    nd = max(lx.ndim, ly.ndim)
+    shape_full = torch.broadcast_shapes(lx.shape, ly.shape, (b, t) + (1,) * (nd - 2))
+    lx, ly = lx.expand(shape_full), ly.expand(shape_full)
+    extra = lx.ndim - 2
+
+    def widen(v):
+        return v.view(b, t, *[1] * extra)
+
+    def photodiode():  # its world position, each (B, t)
+        one = torch.ones_like(origin[0])
+        r = apply(rot, [one * float(q[0]), one * float(q[1]), one * f])
+        return [c + r[i] for i, c in enumerate(origin)]
+
+    o = [widen(c) for c in origin]
+    src = [torch.broadcast_to(widen(c), shape_full) for c in photodiode()]
+    d = apply(rot, [lx, ly, torch.full_like(lx, -f)])
+    if shape.terrain is None:
+        tau = -src[2] / d[2]
+        x, y, z = src[0] + tau * d[0], src[1] + tau * d[1], torch.zeros_like(tau)
+        hx = hy = torch.zeros_like(tau)
+    elif shape.model == "rays":
+        x, y, z, tau, hx, hy = intersect_rays(shape.terrain, src, d)
+    else:
+        zero = torch.zeros_like(origin[0])
+        dc = apply(rot, [zero, zero, zero - f])  # straight down the chassis's -z
+        cx, cy, cz, _, sx, sy = intersect_rays(shape.terrain, photodiode(), dc)
+        x, y, z, tau = intersect_plane(
+            [widen(cx), widen(cy), widen(cz)], [widen(sx), widen(sy)], src, d
+        )
+        hx, hy = widen(sx).expand_as(x), widen(sy).expand_as(x)
+    p = apply_t(rot, [x - o[0], y - o[1], z - o[2]])
+    norm = torch.sqrt(1.0 + hx * hx + hy * hy)
+    n = apply_t(rot, [-hx / norm, -hy / norm, 1.0 / norm])
+    return x, y, p, n
+
+
+def clearance_m(shape: GroundShape, poses: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(B, T) distance from the mask plane's centre to the ground along the chassis's -z.
+
+    It replaces the pose's h wherever the model needs one height per step (the
+    photodiode-area blur a h / (f + h), the shield's edge blur, and the fast path's
+    parametrisation of its grid by s = (f + h) / f): on a level plane it is h itself, on a
+    plane lowered by c it is h + c, under a chassis tilted by theta over flat ground h /
+    cos(theta)."""
+    out = []
+    for t0 in range(0, poses.shape[1], 4096):
+        sl = slice(t0, min(poses.shape[1], t0 + 4096))
+        rot = shape.rotation(poses, sl)
+        zero = torch.zeros_like(poses[:, sl, 4])
+        o = [centres[:, sl, 0], centres[:, sl, 1], poses[:, sl, 4]]
+        d = apply(rot, [zero, zero, zero - 1.0])
+        if shape.terrain is None:
+            out.append(-o[2] / d[2])
+        else:
+            out.append(intersect_rays(shape.terrain, o, d)[3])
+    return torch.cat(out, 1)
