@@ -136,7 +136,14 @@ def reference_signals(
             lx, ly = d[0] + xx, d[1] + yy  # own-local m - q_k
             if shape is not None:
                 wx, wy, pc, nc = cast_view(
-                    shape, rot, o3, pdxy[k].tolist(), f, lx[None, None], ly[None, None]
+                    shape,
+                    rot,
+                    o3,
+                    pdxy[k].tolist(),
+                    f,
+                    lx[None, None],
+                    ly[None, None],
+                    not illum.uniform,
                 )
                 view = sample_points(raster, wx, wy).to(torch.float64)
                 if not illum.uniform:

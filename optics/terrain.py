@@ -176,6 +176,31 @@ class HeightField:
             z = z * tx * ty
         return z, zx, zy
 
+    def grid(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """(3, ny, nx) H, dH/dx, dH/dy on the grid x = xs[j], y = ys[i] (numpy float64).
+
+        A gaussian field's sum over modes is one complex matrix product on a grid,
+        Re(sum_m e^{i k_my y} e^{i (k_mx x + phi_m)}), some 100x faster than per point."""
+        xs = np.asarray(xs, dtype=np.float64)
+        ys = np.asarray(ys, dtype=np.float64)
+        if self.kind == "array" or self.amplitude_m == 0.0:
+            return np.stack(self.height_slope(xs[None, :], ys[:, None]))
+        k, phase = self._modes()
+        ex = np.exp(1j * (k[:, 0, None] * xs[None, :] + phase[:, None]))  # (M, nx)
+        ey = np.exp(1j * k[:, 1, None] * ys[None, :])  # (M, ny)
+        a = self.amplitude_m * math.sqrt(2.0 / GAUSSIAN_MODES)
+        z = a * (ey.T @ ex).real
+        zx = -a * (ey.T @ (k[:, 0, None] * ex)).imag  # d/dx Re e^{i arg} = -k_x sin(arg)
+        zy = -a * ((k[:, 1, None] * ey).T @ ex).imag
+        if self.extent_m is not None:
+            x0, x1, y0, y1 = self.extent_m
+            tx, dtx = self._taper(xs[None, :], x0, x1)
+            ty, dty = self._taper(ys[:, None], y0, y1)
+            zx = zx * tx * ty + z * dtx * ty
+            zy = zy * tx * ty + z * tx * dty
+            z = z * tx * ty
+        return np.stack([z, zx, zy])
+
     def _array_height_slope(self, x, y):
         z = self.heights_m
         ny, nx = z.shape
@@ -230,6 +255,10 @@ def terrain_list(terrain, b: int) -> list[HeightField]:
     """One height field per window (the same one repeated, or a sequence of B)."""
     if isinstance(terrain, HeightField):
         return [terrain] * b
+    if not isinstance(terrain, list | tuple):
+        raise SettingsError(
+            f"terrain must be a HeightField or a list of them, got {type(terrain).__name__}"
+        )
     tl = list(terrain)
     if len(tl) != b:
         raise SettingsError(f"got {len(tl)} height fields for {b} windows")
@@ -274,7 +303,7 @@ def rasterise_terrain(
     for i, f in enumerate(fields):
         xs = float(lo[i, 0]) + float(pitch[i]) * np.arange(nx)
         ys = float(lo[i, 1]) + float(pitch[i]) * np.arange(ny)
-        img[i] = np.stack(f.height_slope(xs[None, :], ys[:, None]))
+        img[i] = f.grid(xs, ys)
     return TerrainRaster(torch.from_numpy(img).to(dev), lo[:, 0].clone(), lo[:, 1].clone(), pitch)
 
 
@@ -435,12 +464,14 @@ def cast_view(
     f: float,
     lx: torch.Tensor,
     ly: torch.Tensor,
+    light: bool = True,
 ):
     """Rays from photodiode (q, f) along chassis directions (lx, ly, -f) onto the ground.
 
     rot (B, t, 3, 3); origin: world (x, y, h) of the mask plane's centre, each (B, t); lx,
     ly (B or 1, t or 1, ...) broadcast to (B, t, ...). Returns the world hit (x, y), the hit
-    p = (x, y, z) and the ground's unit normal n in the chassis frame (for the light)."""
+    p = (x, y, z) and the ground's unit normal n in the chassis frame (for the light; None
+    unless ``light``)."""
     b, t = rot.shape[:2]
     nd = max(lx.ndim, ly.ndim)
     shape_full = torch.broadcast_shapes(lx.shape, ly.shape, (b, t) + (1,) * (nd - 2))
@@ -472,6 +503,8 @@ def cast_view(
             [widen(cx), widen(cy), widen(cz)], [widen(sx), widen(sy)], src, d
         )
         hx, hy = widen(sx).expand_as(x), widen(sy).expand_as(x)
+    if not light:  # uniform light needs only where the rays land
+        return x, y, None, None
     p = apply_t(rot, [x - o[0], y - o[1], z - o[2]])
     norm = torch.sqrt(1.0 + hx * hx + hy * hy)
     n = apply_t(rot, [-hx / norm, -hy / norm, 1.0 / norm])

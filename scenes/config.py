@@ -13,6 +13,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
 from optics.illumination import led_axis
+from optics.terrain import HeightField
 
 
 class SceneConfigError(ValueError):
@@ -196,6 +197,17 @@ class Terrain:
                 raise SceneConfigError(
                     f"Terrain.extent_m must be (x0, x1, y0, y1), got {self.extent_m!r}"
                 )
+
+    def height_field(
+        self, extent_m: tuple[float, float, float, float] | None = None
+    ) -> HeightField:
+        """The ground's surface as ``optics.terrain.HeightField`` (what the simulator casts
+        rays onto): the seeded Gaussian field, tapered to 0 over two wavelengths inside
+        ``extent_m`` (default: this terrain's ``extent_m``; None: untapered), as the mesh.
+        A planar terrain is the flat field."""
+        amp = self.amplitude_m if self.kind == "undulating" else 0.0
+        ext = self.extent_m if extent_m is None else extent_m
+        return HeightField.gaussian(amp, self.wavelength_m, self.seed, ext)
 
     @property
     def mesh_cell_m(self) -> float:

@@ -192,23 +192,13 @@ def led_frame(config: SceneConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 # --------------------------------------------------------------------- terrain
 def height_field(terrain: Terrain, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Height z(x, y) of the undulating ground (zero mean, r.m.s. ``amplitude_m``).
+    """Height z(x, y) of the undulating ground (zero mean, r.m.s. ``amplitude_m``), untapered.
 
-    A stationary Gaussian-correlated random field by spectral synthesis: 256 cosines with
-    wave vectors drawn from a Gaussian of standard deviation 2 pi / wavelength per axis
-    (correlation length wavelength / (2 pi)) and uniform random phases, from ``seed``. It is
-    defined in world coordinates, so the ground does not depend on the meshed region.
+    The field is ``optics.terrain.HeightField.gaussian`` (one definition for the renders and
+    the simulator): spectral synthesis of 256 seeded cosines, in world coordinates, so the
+    ground does not depend on the meshed region.
     """
-    rng = np.random.default_rng(terrain.seed)
-    m = 256
-    k = rng.standard_normal((m, 2)) * (2.0 * math.pi / terrain.wavelength_m)
-    phase = rng.uniform(0, 2 * math.pi, m)
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    z = np.zeros(np.broadcast(x, y).shape)
-    for i in range(m):
-        z += np.cos(k[i, 0] * x + k[i, 1] * y + phase[i])
-    return terrain.amplitude_m * math.sqrt(2.0 / m) * z
+    return terrain.height_field().height(x, y)
 
 
 def terrain_mesh(terrain: Terrain, extent: tuple[float, float, float, float]):
@@ -226,14 +216,7 @@ def terrain_mesh(terrain: Terrain, extent: tuple[float, float, float, float]):
         )
     xs, ys = np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1)
     xx, yy = np.meshgrid(xs, ys, indexing="xy")
-    z = height_field(terrain, xx, yy)
-    ramp = 2.0 * terrain.wavelength_m
-
-    def taper(v, a, b):
-        d = np.minimum(v - a, b - v)
-        return np.clip(d / ramp, 0.0, 1.0) ** 2 * (3 - 2 * np.clip(d / ramp, 0.0, 1.0))
-
-    z = z * taper(xx, x0, x1) * taper(yy, y0, y1)
+    z = terrain.height_field(extent).height(xx, yy)  # tapered to 0 at the border
     verts = np.stack([xx.ravel(), yy.ravel(), z.ravel()], 1).astype(np.float32)
     i = np.arange(nx)[None, :] + (nx + 1) * np.arange(ny)[:, None]
     a, b, c, d = i, i + 1, i + nx + 2, i + nx + 1
