@@ -232,14 +232,15 @@ class TerrainRaster:
     pitch: torch.Tensor
     bounded: bool = True  # raise for points beyond it (an array field: its edge value holds)
 
-    def lookup(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """(3, B, ...) bilinear H, H_x, H_y at world points x, y of shape (B, ...)."""
+    def lookup(self, x: torch.Tensor, y: torch.Tensor, check: bool = True) -> torch.Tensor:
+        """(3, B, ...) bilinear H, H_x, H_y at world points x, y of shape (B, ...); with
+        ``check``, points beyond a bounded raster are refused (else its edge holds)."""
         b = x.shape[0]
         ny, nx = self.image.shape[-2:]
         sh = [b] + [1] * (x.ndim - 1)
         gx = (x - self.x0.view(sh)) * (2.0 / (self.pitch * (nx - 1))).view(sh) - 1.0
         gy = (y - self.y0.view(sh)) * (2.0 / (self.pitch * (ny - 1))).view(sh) - 1.0
-        if self.bounded and bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
+        if check and self.bounded and bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
             raise SettingsError(
                 "a ray meets the ground outside the terrain raster (the footprint is larger "
                 "than the raster's margin: a steeper tilt or terrain than it was made for)"
@@ -363,36 +364,50 @@ def intersect_rays(
     origin: Sequence[torch.Tensor],
     direction: Sequence[torch.Tensor],
     tol_m: float = 1e-9,
-    max_iterations: int = 30,
+    max_iterations: int = 60,
 ) -> tuple[torch.Tensor, ...]:
-    """Where rays origin + tau direction (world, components (B, ...)) meet z = H(x, y).
+    """Where rays origin + tau direction (world, components (B, ...), d_z < 0) meet z = H.
 
-    Newton on G(tau) = o_z + tau d_z - H(o_xy + tau d_xy) from the datum's tau, with
-    G' = d_z - grad H . d_xy bounded away from 0 (grazing rays take damped steps). Returns
-    (x, y, z, tau, H_x, H_y) at the hit. Occlusion by a nearer crest is not modelled: the
-    root found is the one Newton reaches from the datum (the first for slopes |grad H| below
-    the rays' |d_z| / |d_xy| >= 1.2 on the own films). Raises :class:`SettingsError` when a
-    ray has not converged to ``tol_m`` or hits at or above its origin.
+    Safeguarded Newton on G(tau) = o_z + tau d_z - H(o_xy + tau d_xy): the root is
+    bracketed between the heights where the ray passes the raster's highest and lowest
+    node (G >= 0 and G <= 0); a Newton step from the current iterate that leaves the
+    bracket is replaced by bisection, so steep terrain converges too. Returns (x, y, z, tau,
+    H_x, H_y) at the hit. Where a ray crosses the surface more than once (a crest hiding
+    the ground behind it: slopes beyond the rays' |d_z| / |d_xy|, >= 1.2 on the own films)
+    the root found need not be the first: such occlusion is not modelled. Raises
+    :class:`SettingsError` when a ray has not converged to ``tol_m`` or meets the ground
+    behind its origin.
     """
     ox, oy, oz = origin
     dx, dy, dz = direction
-    tau = -oz / dz
+    img = raster.image[:, 0].flatten(1)
+    sh = [ox.shape[0]] + [1] * (ox.ndim - 1)
+    h_hi, h_lo = img.amax(1).view(sh), img.amin(1).view(sh)
+    lo = (oz - h_hi - 1e-9) / -dz  # G(lo) >= 0: above every node
+    hi = (oz - h_lo + 1e-9) / -dz  # G(hi) <= 0: below every node
+    tau = ((oz - 0.5 * (h_hi + h_lo)) / -dz).expand_as(lo).clone()
     for _ in range(max_iterations):
         x, y = ox + tau * dx, oy + tau * dy
-        h, hx, hy = raster.lookup(x, y)
+        h, hx, hy = raster.lookup(x, y, check=False)  # an iterate may leave the raster
         g = oz + tau * dz - h
         if float(g.abs().max()) < tol_m:
             break
-        dg = torch.minimum(dz - hx * dx - hy * dy, 0.2 * dz)
-        tau = tau - g / dg
+        above = g > 0
+        lo = torch.where(above, tau, lo)
+        hi = torch.where(above, hi, tau)
+        dg = dz - hx * dx - hy * dy
+        step = tau - g / torch.where(dg < 0, dg, torch.full_like(dg, -1.0))
+        inside = (step > lo) & (step < hi) & (dg < 0)
+        tau = torch.where(inside, step, 0.5 * (lo + hi))
     else:
         raise SettingsError(
             f"ray-terrain intersection did not converge: residual {float(g.abs().max())!r} m "
-            f"after {max_iterations} iterations (grazing rays on too steep a terrain)"
+            f"after {max_iterations} iterations"
         )
     if bool((tau <= 0).any()):
         raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
     x, y = ox + tau * dx, oy + tau * dy
+    raster.lookup(x, y)  # the hits themselves must lie on the raster
     return x, y, oz + tau * dz, tau, hx, hy
 
 
