@@ -12,6 +12,8 @@ detectors and of (s_cos, s_sin) for the planar and the terrain model, and the re
 Monte Carlo noise on the same scale.
 
     PYTHONPATH=. python benchmarks/terrain_fidelity.py [--poses 8] [--spp 16384] [--path fast]
+    PYTHONPATH=. python benchmarks/terrain_fidelity.py --frequency   # pitch vs dominant frequency
+    PYTHONPATH=. python benchmarks/terrain_fidelity.py --speed       # fast path: terrain cost
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import numpy as np
 import torch
 
 from optics import Mask, SensorGeometry
-from optics.simulator import Electronics, OpticsSettings, simulate
+from optics.simulator import Electronics, OpticsSettings, SettingsError, simulate
+from optics.terrain import HeightField
 from optics.textures import builtin_texture
 from scenes.calibrate.renders import light_config
 from scenes.config import Terrain
@@ -42,6 +45,64 @@ def diff(a):
     return np.stack([a[:, 0] - a[:, 1], a[:, 2] - a[:, 3]], 1)
 
 
+def frequency_study(seconds: float = 2.0, v: float = 0.5) -> None:
+    """Spectral centroid of s_cos over a white texture: pitched sensors at h against level
+    ones at h and at h_eff = (h + f cos theta) / cos^2 theta - f (the central stretch)."""
+    geo, mask = SensorGeometry(), Mask()
+    tex = builtin_texture("white")
+    n = int(seconds * 1000)
+    t = np.arange(n) / 1000.0
+    f, h = geo.mask_distance_m, geo.h_nom_m
+    el = Electronics(enabled=False, gain_v=1.0)
+
+    def centroid(hh, th):
+        poses = np.stack([t, v * t, 0 * t, 0 * t, hh + 0 * t], 1)
+        att = np.stack([th + 0 * t, 0 * t], 1) if th else None
+        with torch.no_grad():
+            s = simulate(poses, tex, mask, geo, electronics=el, attitude=att).s_cos[0].numpy()
+        p = np.abs(np.fft.rfft((s - s.mean()) * np.hanning(n))) ** 2
+        fr = np.fft.rfftfreq(n, 1e-3)
+        return float((p * fr).sum() / p.sum())
+
+    c0 = centroid(h, 0.0)
+    print(f"spectral centroid of s_cos, level at h = {h} m: {c0:.3f} Hz ({v} m/s, {seconds} s)")
+    for th in (0.1, 0.2):
+        c = math.cos(th)
+        h_eff = (h + c * f) / c**2 - f
+        cp, ce = centroid(h, th), centroid(h_eff, 0.0)
+        print(
+            f"pitch {th} rad: {cp / c0 - 1:+.2%}; level at h_eff = {h_eff:.5f} m: "
+            f"{ce / c0 - 1:+.2%}"
+        )
+
+
+def speed_study(steps: int = 500, repeats: int = 3) -> None:
+    """Fast-path seconds for one window: planar, tilted over a 1 mm field by tangent planes
+    (1.5 m wavelength) and by rays (5 cm); min of ``repeats``, ratios from the same run."""
+    geo, mask = SensorGeometry(), Mask()
+    tex = builtin_texture("gravel")
+    t = np.arange(steps) / 1000.0
+    poses = np.stack([t, 0.5 * t, 0 * t, 0 * t, geo.h_nom_m + 0 * t], 1)
+    att = np.stack([0.05 + 0 * t, 0.02 + 0 * t], 1)
+    el = Electronics(enabled=False, gain_v=1.0)
+    runs = {
+        "planar": {},
+        "plane": dict(terrain=HeightField.gaussian(1e-3, 1.5), attitude=att, terrain_model="plane"),
+        "rays": dict(terrain=HeightField.gaussian(1e-3, 0.05), attitude=att, terrain_model="rays"),
+    }
+    secs = {}
+    for name, kw in runs.items():
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                simulate(poses, tex, mask, geo, electronics=el, **kw)
+            best = min(best, time.perf_counter() - t0)
+        secs[name] = best
+    for name, s in secs.items():
+        print(f"{name:>7}: {s:6.2f} s for {steps} steps ({s / secs['planar']:.2f}x planar)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, default=8)
@@ -49,7 +110,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--path", choices=("fast", "reference"), default="reference")
     ap.add_argument("--model", choices=("rays", "plane"), default="rays")
+    ap.add_argument("--frequency", action="store_true", help="the pitch-frequency study only")
+    ap.add_argument("--speed", action="store_true", help="the fast path's cost only")
     args = ap.parse_args()
+    if args.frequency:
+        frequency_study()
+        return
+    if args.speed:
+        speed_study()
+        return
     geo, mask = SensorGeometry(), Mask()
     tex = builtin_texture("gravel")
     rng = np.random.default_rng(args.seed + 999)
@@ -97,11 +166,14 @@ def main() -> None:
         with torch.no_grad():
             common = dict(electronics=el, optics=opt, path=args.path)
             planar = simulate(poses, tex, mask, geo, **common).optical[0].numpy()
-            shaped = (
-                simulate(poses, tex, mask, geo, terrain_model=args.model, **common, **kw)
-                .optical[0]
-                .numpy()
-            )
+            try:
+                shaped = simulate(
+                    poses, tex, mask, geo, terrain_model=args.model, **common, **kw
+                ).optical[0]
+                shaped = shaped.numpy()
+            except SettingsError as e:  # the plane model refuses steep fields
+                print(f"{name}: {e}")
+                shaped = np.full_like(planar, np.nan)
         rows.append((name, ren, se, planar, shaped))
         print(f"rendered {name} ({time.perf_counter() - t0:.0f} s)", flush=True)
     _, ren0, _, sim0, _ = rows[0]

@@ -237,7 +237,7 @@ def prepare(
     illumination: Illumination = Illumination(),
     terrain=None,
     attitude=None,
-    terrain_model: str = "plane",
+    terrain_model: str = "rays",
 ) -> PreparedViews:
     """Sample the ground for a batch of windows once (fast path, no gradient).
 
@@ -248,9 +248,10 @@ def prepare(
     ((T, 2) or (B, T, 2) pitch_rad, roll_rad) shape the ground and tilt the chassis: each
     detector then samples its own grid (the rays from its photodiode through the grid's mask
     points, cast onto the ground: 4x the texture lookups, the same contraction), and the
-    light is evaluated at the hits. ``terrain_model``: ``plane`` (default; every ray of
-    detector k meets the ground's tangent plane under q_k, one exact cast per detector and
-    step) or ``rays`` (every grid ray cast onto the height field, as the reference path).
+    light is evaluated at the hits. ``terrain_model``: ``rays`` (default: every grid ray
+    cast onto the height field, as the reference path) or ``plane`` (every ray of detector
+    k meets the ground's tangent plane under q_k, one exact cast per detector and step:
+    for fields much longer than the footprint; steep planes are refused).
     Without terrain (or with a flat one) and with zero attitude this is the planar model,
     bit for bit.
     """

@@ -154,7 +154,7 @@ def simulate(
     generator: torch.Generator | None = None,
     terrain=None,
     attitude=None,
-    terrain_model: str = "plane",
+    terrain_model: str = "rays",
 ) -> SimulationResult:
     """Detector signals for poses (t, x, y, yaw, h) over a ground, through a mask.
 
@@ -170,9 +170,9 @@ def simulate(
         attitude: (T, 2) or (B, T, 2) chassis (pitch_rad, roll_rad), R = Rz(yaw) Ry(pitch)
             Rx(roll) about the mask plane's centre (pitch > 0: nose down; roll > 0: left side
             up); None: level.
-        terrain_model: fast path only: ``plane`` (each detector's rays meet the tangent
-            plane of the ground below it) or ``rays`` (every ray cast onto the height
-            field, as the reference path always does).
+        terrain_model: fast path only: ``rays`` (every ray cast onto the height field,
+            as the reference path always does) or ``plane`` (each detector's rays meet the
+            tangent plane of the ground below it: long-wavelength fields only).
     """
     geometry = geometry or SensorGeometry()
     if path not in PATHS:

@@ -364,17 +364,18 @@ def intersect_rays(
     origin: Sequence[torch.Tensor],
     direction: Sequence[torch.Tensor],
     tol_m: float = 1e-9,
-    max_iterations: int = 60,
+    max_iterations: int = 100,
 ) -> tuple[torch.Tensor, ...]:
     """Where rays origin + tau direction (world, components (B, ...), d_z < 0) meet z = H.
 
     Safeguarded Newton on G(tau) = o_z + tau d_z - H(o_xy + tau d_xy): the root is
     bracketed between the heights where the ray passes the raster's highest and lowest
-    node (G >= 0 and G <= 0); a Newton step from the current iterate that leaves the
-    bracket is replaced by bisection, so steep terrain converges too. Returns (x, y, z, tau,
-    H_x, H_y) at the hit. Where a ray crosses the surface more than once (a crest hiding
-    the ground behind it: slopes beyond the rays' |d_z| / |d_xy|, >= 1.2 on the own films)
-    the root found need not be the first: such occlusion is not modelled. Raises
+    node (G >= 0 and G <= 0); a Newton step that leaves the bracket is replaced by
+    bisection, and after 12 steps every other step bisects, so steep terrain converges too.
+    Returns (x, y, z, tau, H_x, H_y) at the hit. Where a ray crosses the surface more than
+    once (a crest hiding the ground behind it: slopes beyond the rays' |d_z| / |d_xy|,
+    >= 1.2 on the own films) the root found need not be the first: such occlusion is not
+    modelled. Raises
     :class:`SettingsError` when a ray has not converged to ``tol_m`` or meets the ground
     behind its origin.
     """
@@ -386,7 +387,7 @@ def intersect_rays(
     lo = (oz - h_hi - 1e-9) / -dz  # G(lo) >= 0: above every node
     hi = (oz - h_lo + 1e-9) / -dz  # G(hi) <= 0: below every node
     tau = ((oz - 0.5 * (h_hi + h_lo)) / -dz).expand_as(lo).clone()
-    for _ in range(max_iterations):
+    for it in range(max_iterations):
         x, y = ox + tau * dx, oy + tau * dy
         h, hx, hy = raster.lookup(x, y, check=False)  # an iterate may leave the raster
         g = oz + tau * dz - h
@@ -398,6 +399,8 @@ def intersect_rays(
         dg = dz - hx * dx - hy * dy
         step = tau - g / torch.where(dg < 0, dg, torch.full_like(dg, -1.0))
         inside = (step > lo) & (step < hi) & (dg < 0)
+        if it >= 12 and it % 2:  # Newton cycling inside the bracket: bisect every other step
+            inside = torch.zeros_like(inside)
         tau = torch.where(inside, step, 0.5 * (lo + hi))
     else:
         raise SettingsError(
@@ -419,14 +422,21 @@ def intersect_plane(
 ) -> tuple[torch.Tensor, ...]:
     """Rays (world, components (B, ...)) on the plane through ``point`` with slopes
     (H_x, H_y): n = (-H_x, -H_y, 1), tau = n . (point - origin) / n . d. All arguments
-    broadcast; returns (x, y, z, tau)."""
+    broadcast; returns (x, y, z, tau). A plane that some ray meets at less than half its
+    level incidence (n . d > d_z / 2) is refused: the tangent plane is no model there."""
     px, py, pz = point
     sx, sy = slope
     ox, oy, oz = origin
     dx, dy, dz = direction
     num = -sx * (px - ox) - sy * (py - oy) + (pz - oz)
     den = -sx * dx - sy * dy + dz
-    tau = num / torch.minimum(den, 0.2 * dz)
+    if bool((den > 0.5 * dz).any()):
+        slope = float(torch.sqrt(sx * sx + sy * sy).max())
+        raise SettingsError(
+            f"terrain_model 'plane': a tangent plane of slope {slope:.3g} is too steep for "
+            "the footprint's rays (some would graze it); use terrain_model='rays'"
+        )
+    tau = num / den
     if bool((tau <= 0).any()):
         raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
     return ox + tau * dx, oy + tau * dy, oz + tau * dz, tau

@@ -312,6 +312,7 @@ def test_rotation_matches_the_scene_rig():
         (dict(terrain="bumpy"), "HeightField"),
         (dict(terrain=HeightField.gaussian(1e-3, 0.05), terrain_model="mesh"), "terrain model"),
         (dict(terrain=plane(0, 0, 0.07)), "above the sensor"),
+        (dict(terrain=HeightField.gaussian(8e-3, 0.05), terrain_model="plane"), "too steep"),
     ],
 )
 def test_bad_terrain_inputs(kw, match):
