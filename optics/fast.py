@@ -134,7 +134,8 @@ class PreparedViews:
     Attributes:
         profiles: (B, T, 4, F R, Nx) column profiles P_{k,(j,r)}(x) (no gradient): F = 1
             (own film only) or 4 films j per photodiode k (crosstalk).
-        h_m: (B, T) heights the profiles were made at, m.
+        h_m: (B, T) heights the profiles were made at, m (with a terrain or an attitude:
+            the clearance of :func:`optics.terrain.clearance_m`, which parametrises them).
         grid_x: (Nx,) normalised ground-grid columns (mask-plane units), m.
         t_s: (B, T) times. geometry, band_count, mask_kind, blur: what they were made for.
         crosstalk: (weight, shield half side, shield depth) they were made with ((0, 0, 0):

@@ -386,7 +386,7 @@ def intersect_rays(
     h_hi, h_lo = img.amax(1).view(sh), img.amin(1).view(sh)
     lo = (oz - h_hi - 1e-9) / -dz  # G(lo) >= 0: above every node
     hi = (oz - h_lo + 1e-9) / -dz  # G(hi) <= 0: below every node
-    tau = ((oz - 0.5 * (h_hi + h_lo)) / -dz).expand_as(lo).clone()
+    tau = torch.clamp(oz / -dz, lo, hi)  # from the datum z = 0 (the mean ground)
     for it in range(max_iterations):
         x, y = ox + tau * dx, oy + tau * dy
         h, hx, hy = raster.lookup(x, y, check=False)  # an iterate may leave the raster
@@ -401,7 +401,8 @@ def intersect_rays(
         inside = (step > lo) & (step < hi) & (dg < 0)
         if it >= 12 and it % 2:  # Newton cycling inside the bracket: bisect every other step
             inside = torch.zeros_like(inside)
-        tau = torch.where(inside, step, 0.5 * (lo + hi))
+        done = g.abs() < tol_m  # converged rays stay where they are
+        tau = torch.where(done, tau, torch.where(inside, step, 0.5 * (lo + hi)))
     else:
         raise SettingsError(
             f"ray-terrain intersection did not converge: residual {float(g.abs().max())!r} m "
