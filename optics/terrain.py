@@ -557,3 +557,41 @@ def clearance_m(shape: GroundShape, poses: torch.Tensor, centres: torch.Tensor) 
         else:
             out.append(intersect_rays(shape.terrain, o, d)[3])
     return torch.cat(out, 1)
+
+
+def chassis_on_terrain(
+    field: HeightField,
+    x_m,
+    y_m,
+    yaw_rad,
+    clearance_m: float,
+    mount_offset_m: float,
+    wheelbase_m: float = 0.2,
+    track_m: float = 0.15,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(h (T,), attitude (T, 2)) of a chassis resting on a height field, for a trajectory
+    generator: the least-squares plane z = a + b u + c v through the four wheel contacts
+    (u forward, v left, at +-wheelbase/2, +-track/2 about the rotation centre) gives
+    pitch = -atan(b) (ground rising ahead lifts the nose), roll = asin(c / N),
+    N = sqrt(1 + b^2 + c^2) (rising to the left lifts the left side), and the mask plane's
+    centre sits ``clearance_m`` from that plane along the chassis's -z, above the sensor
+    point (``mount_offset_m`` ahead): h = plane height there + clearance N. On a plane the
+    simulator's :func:`clearance_m` then returns ``clearance_m``."""
+    check_range("chassis_on_terrain", "clearance_m", clearance_m, 0, None, lo_open=True)
+    check_range("chassis_on_terrain", "wheelbase_m", wheelbase_m, 0, None, lo_open=True)
+    check_range("chassis_on_terrain", "track_m", track_m, 0, None, lo_open=True)
+    x, y, yaw = (np.asarray(v, dtype=np.float64) for v in (x_m, y_m, yaw_rad))
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    us = np.array([1.0, 1.0, -1.0, -1.0]) * wheelbase_m / 2
+    vs = np.array([1.0, -1.0, 1.0, -1.0]) * track_m / 2
+    wx = x[..., None] + cy[..., None] * us - sy[..., None] * vs
+    wy = y[..., None] + sy[..., None] * us + cy[..., None] * vs
+    z = field.height(wx, wy)
+    # the four contacts are a symmetric rectangle: the least-squares plane is closed form
+    a = z.mean(-1)
+    b = (z * us).sum(-1) / (us * us).sum()
+    c = (z * vs).sum(-1) / (vs * vs).sum()
+    n = np.sqrt(1 + b * b + c * c)
+    pitch, roll = -np.arctan(b), np.arcsin(c / n)
+    h = a + b * mount_offset_m + clearance_m * n
+    return h, np.stack([pitch, roll], -1)

@@ -333,3 +333,25 @@ def test_bad_height_fields(args, match):
         HeightField.gaussian(**args)
     with pytest.raises(SettingsError, match="non-finite"):
         HeightField.from_array(np.full((3, 3), np.inf))
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, 2.0])
+def test_chassis_on_an_inclined_plane(yaw):
+    """On z = s x: pitch = -atan(s cos yaw), roll = asin(-s sin yaw / N), and the
+    simulator's clearance under the tilted chassis is the requested one."""
+    from optics.sampling import sensor_origin_world
+    from optics.terrain import as_attitude, chassis_on_terrain, clearance_m, ground_shape
+
+    s = 0.1
+    field = plane(s, 0.0, 0.0)
+    x, y = np.array([0.01, -0.02]), np.array([0.0, 0.03])
+    yaws = np.full(2, yaw)
+    h, att = chassis_on_terrain(field, x, y, yaws, 0.06, GEO.mount_offset_m)
+    b, c = s * math.cos(yaw), -s * math.sin(yaw)
+    np.testing.assert_allclose(att[:, 0], -math.atan(b), atol=1e-12)
+    np.testing.assert_allclose(att[:, 1], math.asin(c / math.sqrt(1 + b * b + c * c)), atol=1e-12)
+    poses = torch.as_tensor(np.stack([np.arange(2.0), x, y, yaws, h], 1))[None]
+    centres = sensor_origin_world(poses, GEO)
+    shape = ground_shape(field, att, poses, centres, 0.05)
+    assert as_attitude(att, (1, 2), "cpu").shape == (1, 2, 2)
+    np.testing.assert_allclose(clearance_m(shape, poses, centres).numpy(), 0.06, atol=1e-9)
