@@ -8,7 +8,7 @@ from pathlib import Path
 
 import optics.simulator as sim
 
-OPTICS = Path(__file__).resolve().parents[1] / "optics"
+OPTICS = Path(__file__).resolve().parents[2] / "optics"  # the package, not tests/optics
 
 
 def test_simulator_re_exports_the_stage_modules_own_public_objects():
