@@ -55,7 +55,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .render import EPS_OFFSET, _Frame, _seed64, _Tracer
+from optics.io import derive_seed
+
+from .render import EPS_OFFSET, _Frame, _Tracer
 from .scene import Pose, SensorScene, led_frame
 
 N_BATCHES = 16  # independent scrambles per measurement (the standard error's sample)
@@ -545,7 +547,7 @@ def measure_differential(
     frame = _Frame(*scene.pose_transform(pose))
     lanes = 2 * per_launch * points
     sub = min(SUB_BLOCK, points)
-    s64 = _seed64("differential", seed) % (1 << 62)
+    s64 = derive_seed("differential", seed, bits=64) % (1 << 62)
     plus, minus, diff = [], [], []
     for b0 in range(0, n_batch, per_launch):
         fp, fm = _pair_lanes(scene, frame, setup, lanes, points, s64, b0, crn)
@@ -627,7 +629,9 @@ def render_differential_trajectory(
     m = None
     for i in range(n):
         pose = Pose(traj.x_m[i], traj.y_m[i], traj.yaw_rad[i], traj.h_m[i])
-        m = measure_differential(scene, pose, spp, _seed64("dtraj", seed, i) % (1 << 62), batches)
+        m = measure_differential(
+            scene, pose, spp, derive_seed("dtraj", seed, i, bits=64) % (1 << 62), batches
+        )
         for k in cols:
             cols[k][i] = getattr(m, k)
         irr[i], se[i] = m.irradiance, m.stderr
