@@ -12,6 +12,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -40,6 +41,9 @@ from .model import (
 )
 from .renders import AMBIENT_W_M2, LIGHTS, SKY_W_M2, RenderCache, Renderer, light_config
 
+if TYPE_CHECKING:
+    from .differential_validation import DifferentialValidation
+
 SCALES = ("tiny", "small", "full")
 
 
@@ -60,6 +64,9 @@ class ScaleSpec:
     terrain_poses: int
     recovery_poses: int
     recover_side_scale: float | None
+    diff_spp: int  # differential validation: paths per detector at a pose (x 4 in daylight)
+    diff_traj_steps: int  # steps of its straight run at 250 Hz
+    diff_traj_spp: int  # paths per detector and step along it (x 4 in daylight)
 
 
 SCALE_SPECS = {
@@ -79,6 +86,9 @@ SCALE_SPECS = {
         terrain_poses=2,
         recovery_poses=1,
         recover_side_scale=None,
+        diff_spp=1 << 13,
+        diff_traj_steps=200,
+        diff_traj_spp=1 << 12,
     ),
     "small": ScaleSpec(
         fit_heights=(0.75, 0.875, 1.0, 1.125, 1.25),
@@ -96,6 +106,9 @@ SCALE_SPECS = {
         terrain_poses=3,
         recovery_poses=2,
         recover_side_scale=1.6,
+        diff_spp=1 << 18,
+        diff_traj_steps=500,
+        diff_traj_spp=1 << 16,
     ),
     "full": ScaleSpec(
         fit_heights=(0.75, 0.8, 0.875, 0.95, 1.0, 1.05, 1.125, 1.2, 1.25),
@@ -113,12 +126,16 @@ SCALE_SPECS = {
         terrain_poses=6,
         recovery_poses=4,
         recover_side_scale=1.6,
+        diff_spp=1 << 20,
+        diff_traj_steps=500,
+        diff_traj_spp=1 << 17,
     ),
 }
 DAYLIGHT_SPP_FACTOR = 4  # daylight under the shield is the noisy case
 FIT_TEXTURE = ("fractal", 0, 2e-3)  # kernels do not depend on albedo values: only the grid
 VAL_PIXEL_M = 0.5e-3
 TRAJ_PIXEL_M = 1e-3
+SUMMARY_NAME = "summary.json"
 
 
 # ------------------------------------------------------------------ helpers
@@ -823,9 +840,12 @@ class CalibrationResult:
         settings: what was run.
         detector: the full model's fit. light_fits: light -> optics' fitted light.
         validation: signals on textures and poses not in the fit.
+        differential: s_cos, s_sin rendered directly against the optics simulator
+            (:func:`~scenes.calibrate.differential_validation.validate_differential`).
         trajectory, gradients, recovery, terrain: the extra studies (None without extras).
         calibration: what ``calibration.toml`` holds; calibration_path: that file.
-        report_path: ``report.md``; figures: name -> PNG path.
+        report_path: ``report.md``; summary_path: ``summary.json`` (written last);
+        figures: name -> PNG path.
         renders: {"rendered": n, "cached": n, "render_seconds": s}. seconds: wall time.
     """
 
@@ -833,6 +853,7 @@ class CalibrationResult:
     detector: DetectorFit
     light_fits: dict
     validation: Validation
+    differential: DifferentialValidation
     trajectory: TrajectoryStudy | None
     gradients: GradientStudy | None
     recovery: RecoveryStudy | None
@@ -842,6 +863,7 @@ class CalibrationResult:
     renders: dict
     seconds: float
     report_path: Path | None = None
+    summary_path: Path | None = None
     figures: dict = field(default_factory=dict)
 
     @property
@@ -884,10 +906,12 @@ def run_calibration(settings: CalibrationSettings, progress=None) -> Calibration
     """Render a calibration set, fit the simulator, validate it, write the report.
 
     The studies in order, each taking what it needs and returning a frozen result:
-    :func:`fit_detector` -> :func:`fit_light` per light -> :func:`validate` -> (extras)
+    :func:`fit_detector` -> :func:`fit_light` per light -> :func:`validate` ->
+    :func:`~scenes.calibrate.differential_validation.validate_differential` -> (extras)
     :func:`study_trajectory`, :func:`study_gradients`, :func:`study_recovery`,
     :func:`study_terrain` -> :func:`make_calibration`; then ``calibration.toml`` and the
-    report (:func:`~scenes.calibrate.report.write_report`, which reads the result only).
+    report (:func:`~scenes.calibrate.report.write_report`, which reads the result only),
+    and last ``summary.json`` (:func:`~scenes.calibrate.report.write_summary`).
     ``progress``: a callable taking a status line (e.g. ``print``), or None.
     """
     s = settings
@@ -897,10 +921,13 @@ def run_calibration(settings: CalibrationSettings, progress=None) -> Calibration
 
 def _run_calibration_locked(s: CalibrationSettings, progress) -> CalibrationResult:
     from ..variant import set_variant
-    from .report import write_report
+    from .differential_validation import validate_differential
+    from .report import write_report, write_summary
 
     t0 = time.perf_counter()
     s.out_dir.mkdir(parents=True, exist_ok=True)
+    # summary.json marks a finished run: a previous run's must not outlive this one's start
+    (s.out_dir / SUMMARY_NAME).unlink(missing_ok=True)
     rig = Rig.build(s)
     set_variant(s.variant)
     threads = torch.get_num_threads()
@@ -909,6 +936,7 @@ def _run_calibration_locked(s: CalibrationSettings, progress) -> CalibrationResu
         detector = fit_detector(rig, progress)
         light_fits = {lt: fit_light(rig, detector, lt, progress) for lt in s.lights}
         validation = validate(rig, detector, light_fits, progress)
+        differential = validate_differential(rig, detector, light_fits, progress)
         traj = grads = recovery = terrain = None
         if s.extras:
             traj = study_trajectory(rig, detector, light_fits, progress)
@@ -924,6 +952,7 @@ def _run_calibration_locked(s: CalibrationSettings, progress) -> CalibrationResu
         detector=detector,
         light_fits=light_fits,
         validation=validation,
+        differential=differential,
         trajectory=traj,
         gradients=grads,
         recovery=recovery,
@@ -938,9 +967,11 @@ def _run_calibration_locked(s: CalibrationSettings, progress) -> CalibrationResu
         seconds=0.0,
     )
     figures, report_path = write_report(result)
-    return replace(
+    result = replace(
         result,
         figures=figures,
         report_path=report_path,
         seconds=time.perf_counter() - t0,
     )
+    # last: a summary.json beside report.md means the run finished
+    return replace(result, summary_path=write_summary(result))

@@ -233,6 +233,50 @@ class Renderer:
         payload = self._payload("trajectory", cfg, texture, poses=digest, spp=spp, seed=seed)
         return self.cache.get(payload, go)
 
+    def differential(self, cfg, texture, pose, spp: int, seed: int) -> dict:
+        """s_cos, s_sin with standard errors, rendered directly
+        (:func:`scenes.differential.measure_differential`), and the four detectors."""
+        from ..differential import measure_differential
+        from ..scene import Pose
+
+        def go():
+            m = measure_differential(self._scene(cfg, texture), Pose(*pose), spp, seed)
+            return {
+                "s_cos": m.s_cos,
+                "s_sin": m.s_sin,
+                "s_cos_stderr": m.s_cos_stderr,
+                "s_sin_stderr": m.s_sin_stderr,
+                "irradiance": m.irradiance,
+                "stderr": m.stderr,
+            }
+
+        payload = self._payload("differential", cfg, texture, pose=list(pose), spp=spp, seed=seed)
+        return self.cache.get(payload, go)
+
+    def differential_trajectory(self, cfg, texture, traj, spp: int, seed: int) -> dict:
+        """:func:`scenes.differential.render_differential_trajectory` at the trajectory's own
+        steps: ``t`` and s_cos, s_sin with their standard errors (T,)."""
+        from ..differential import render_differential_trajectory
+
+        def go():
+            ts = render_differential_trajectory(
+                self._scene(cfg, texture), traj, spp, seed, rate_hz=None
+            )
+            return {
+                "t": ts.t_s,
+                "s_cos": ts.s_cos,
+                "s_sin": ts.s_sin,
+                "s_cos_stderr": ts.s_cos_stderr,
+                "s_sin_stderr": ts.s_sin_stderr,
+            }
+
+        poses = np.round(traj.poses, 12)
+        digest = hashlib.sha256(poses.tobytes()).hexdigest()
+        payload = self._payload(
+            "differential_trajectory", cfg, texture, poses=digest, spp=spp, seed=seed
+        )
+        return self.cache.get(payload, go)
+
     def gradients(self, cfg, texture, pose, spp: int, seed: int, passes: int) -> dict:
         from ..render import mask_parameter_gradients
         from ..scene import Pose

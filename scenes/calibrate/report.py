@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -11,7 +12,16 @@ import numpy as np
 from optics.geometry import DETECTOR_NAMES
 from optics.io import atomic_write_text, dumps_toml, save_figure_atomic
 
-from .pipeline import CalibrationResult, DetectorFit, TerrainStudy, TrajectoryStudy, Validation
+from .pipeline import (
+    SUMMARY_NAME,
+    CalibrationResult,
+    DetectorFit,
+    TerrainStudy,
+    TrajectoryStudy,
+    Validation,
+)
+
+SUMMARY_SCHEMA = "mvio-calibration-summary/1"
 
 
 def _plt():
@@ -150,6 +160,142 @@ def _pct(v):
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.2f} %"
 
 
+def _plain(o):
+    """JSON-ready: numpy scalars and arrays to Python, tuples to lists, NaN/inf to None."""
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in o]
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if o is None or isinstance(o, str):
+        return o
+    raise TypeError(f"summary.json: cannot write a {type(o).__name__}")
+
+
+def summary(res: CalibrationResult) -> dict:
+    """What ``summary.json`` holds (schema in docs/calibration.md): the differential
+    validation per light first, then the four-detector validation, the fitted parameters
+    and the render counts; plain JSON values (NaN as null)."""
+    st = res.settings
+    dv = res.differential
+    return _plain(
+        {
+            "schema": SUMMARY_SCHEMA,
+            "scale": st.scale,
+            "seed": st.seed,
+            "lights": list(st.lights),
+            "files": {"calibration": res.calibration_path.name, "report": "report.md"},
+            "targets": dv.targets,
+            "differential": {
+                lt: {
+                    "spp_pose": dv.spp[lt][0],
+                    "spp_trajectory": dv.spp[lt][1],
+                    **m,
+                }
+                for lt, m in dv.metrics.items()
+            },
+            "detectors": res.validation.metrics,
+            "parameters": res.parameters,
+            "renders": res.renders,
+        }
+    )
+
+
+def write_summary(res: CalibrationResult) -> Path:
+    """Write ``summary.json`` beside ``report.md`` atomically (the run's last file)."""
+    text = json.dumps(summary(res), indent=1, allow_nan=False)
+    return atomic_write_text(res.settings.out_dir / SUMMARY_NAME, text + "\n")
+
+
+def load_summary(path: str | Path) -> dict:
+    """Read a ``summary.json``; a file of another schema is an error naming it."""
+    path = Path(path)
+    d = json.loads(path.read_text())
+    if not isinstance(d, dict) or d.get("schema") != SUMMARY_SCHEMA:
+        got = d.get("schema") if isinstance(d, dict) else type(d).__name__
+        raise ValueError(
+            f"{path}: not a calibration summary of schema {SUMMARY_SCHEMA!r} ({got!r})"
+        )
+    return d
+
+
+def _num(v, fmt: str, scale: float = 1.0) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v * scale)
+
+
+DIFFERENTIAL_HEADER = (
+    "| light | s_cos rel. RMS | beyond noise | render noise | s_sin rel. RMS | beyond noise "
+    "| render noise | corr. s_cos | corr. s_sin | frequency error | phase error, deg "
+    "| targets |"
+)
+
+
+def differential_table(differential: dict) -> list[str]:
+    """Markdown table of the differential validation, one row per light, from
+    ``summary()["differential"]`` (what report.md and the demo's report show first)."""
+    L = [DIFFERENTIAL_HEADER, "|---|" + "---:|" * 11 + "---|"]
+    for lt, m in differential.items():
+        p, t = m["poses"], m["trajectory"]
+        failed = [k for k, ok in m["pass"].items() if not ok]
+        verdict = "pass" if m["all_pass"] else "FAIL: " + ", ".join(failed)
+        cells = [lt]
+        for sig in ("s_cos", "s_sin"):
+            q = p[sig]
+            cells += [
+                _num(q[k], "{:.2f} %", 100) for k in ("rel_rms", "excess_rel_rms", "noise_rel")
+            ]
+        cells += [_num(p[sig]["correlation"], "{:.5f}") for sig in ("s_cos", "s_sin")]
+        cells += [
+            _num(t["frequency_rel_error"], "{:.3f} %", 100),
+            _num(t["phase_error_deg"], "{:+.2f}"),
+            verdict,
+        ]
+        L.append("| " + " | ".join(cells) + " |")
+    return L
+
+
+def _differential_section(res: CalibrationResult, table: list[str]) -> list[str]:
+    dv = res.differential
+    tg = dv.targets
+    lights = list(dv.metrics)
+    spp = ", ".join(f"{lt} {dv.spp[lt][0]} / {dv.spp[lt][1]}" for lt in lights)
+    L = [
+        "## Differential signals (s_cos, s_sin rendered directly) against the optics simulator",
+        "",
+        "s_cos = E(cos+) - E(cos-), s_sin = E(sin+) - E(sin-) rendered with mirrored common "
+        "random numbers and per-pose standard errors (`scenes.differential`), against "
+        "`optics.simulate` with this run's calibration. Rel. RMS, *beyond noise* and "
+        "correlation on the held-out textures and poses; frequency (of s_cos + i s_sin) "
+        "and cos-sin phase (cross-spectrum at the rendered dominant frequency) along a "
+        f"straight run over pebbles at 0.3 m/s. Paths per detector (pose / run step): {spp}.",
+        "",
+        *table,
+        "",
+        f"Targets: beyond noise <= {100 * tg['excess_rel_rms']:g} %, correlation >= "
+        f"{tg['correlation']:g}, frequency within {100 * tg['frequency_rel_error']:g} %, phase "
+        f"within {tg['phase_error_deg']:g} deg. Along the run:",
+        "",
+        "| light | rendered f, Hz | expected xi_g v, Hz | noise alone: f (1 sigma) "
+        "| phase (1 sigma), deg | rel. RMS s_cos, s_sin | corr. s_cos, s_sin |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for lt in lights:
+        t = dv.metrics[lt]["trajectory"]
+        L.append(
+            f"| {lt} | {t['frequency_rendered_hz']:.3f} | {t['frequency_expected_hz']:.3f} | "
+            f"{_num(t['frequency_noise_rel_std'], '{:.3f} %', 100)} | "
+            f"{t['phase_noise_std_deg']:.2f} | {_pct(t['s_cos']['rel_rms'])}, "
+            f"{_pct(t['s_sin']['rel_rms'])} | {t['s_cos']['correlation']:.5f}, "
+            f"{t['s_sin']['correlation']:.5f} |"
+        )
+    return L + [""]
+
+
 def write_report(res: CalibrationResult) -> tuple[dict, Path]:
     """Write ``report.md`` and ``figures/*.png`` under the run's folder; (figures, path)."""
     st = res.settings
@@ -174,8 +320,9 @@ def write_report(res: CalibrationResult) -> tuple[dict, Path]:
         f"h_nom = {st.geometry.h_nom_m * 100:g} cm; lights: "
         f"{', '.join(st.lights)}. Renders: {res.renders['rendered']} rendered "
         f"({res.renders['render_seconds']:.0f} s), {res.renders['cached']} from the cache. "
-        "Definitions and method: docs/calibration.md.",
+        "Definitions and method: docs/calibration.md; the figures as JSON: summary.json.",
         "",
+        *_differential_section(res, differential_table(summary(res)["differential"])),
         "## Fitted parameters (kernel fit; standard errors from the Jacobian, MC-correlation "
         "corrected)",
         "",
