@@ -128,9 +128,13 @@ def _calibration(out: Path, sc: DemoScale, log) -> dict:
         extras=sc.calibration_extras,
     )
     s = run_calibration(settings, progress=log)
+    from scenes.calibrate.report import differential_table, load_summary
+
     return {
         "calibration_path": str(s.calibration_path),
         "report_path": str(s.report_path),
+        "summary_path": str(s.summary_path),
+        "differential_table": differential_table(load_summary(s.summary_path)["differential"]),
         "figures": {k: str(v) for k, v in s.figures.items()},
         "parameters": {k: [float(x) for x in v] for k, v in s.parameters.items()},
         "validation": s.validation.metrics,
@@ -304,7 +308,9 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
     ]
     for k, (v, e) in cal["parameters"].items():
         L.append(f"| {k} | {_fmt(v)} | {_fmt(e)} |")
-    L += ["", "Validation on renders not used in the fit:", ""]
+    L += ["", "Differential signals s_cos, s_sin rendered directly, against the simulator:", ""]
+    L += cal["differential_table"] + [""]
+    L += ["Validation on renders not used in the fit:", ""]
     L += _validation_table(cal["validation"])
     for name, p in sorted(cal["figures"].items()):
         L += [f"![{name}]({_rel(p, out)})", ""]
@@ -435,7 +441,8 @@ def run_demo(out_dir: str | Path, scale: str = "standard", log=print) -> DemoSum
     }
     keys = {
         "calibration": _key(
-            [base["calibration"], base["calibration_lights"], base["calibration_extras"]]
+            # the literal: records from before the differential table are run again
+            [base["calibration"], base["calibration_lights"], base["calibration_extras"], "diff-1"]
         ),
         "codesign": _key(
             [base["train_scale"], base["epochs"], base["seeds"], _config_path("quick").read_text()]

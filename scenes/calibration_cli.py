@@ -95,9 +95,16 @@ def _run(args: argparse.Namespace) -> int:
             f"after (optics) {100 * d['after_optics']['rel_rms_detectors']:.2f} %, "
             f"after (full) {100 * d['after_full']['rel_rms_detectors']:.2f} %"
         )
+    for lt, m in s.differential.metrics.items():
+        p = m["poses"]
+        print(
+            f"{lt}: s_cos, s_sin beyond noise {100 * p['s_cos']['excess_rel_rms']:.2f} %, "
+            f"{100 * p['s_sin']['excess_rel_rms']:.2f} %; differential targets "
+            + ("met" if m["all_pass"] else "NOT met")
+        )
     print(
         f"renders: {s.renders['rendered']} rendered, {s.renders['cached']} cached; "
         f"{s.seconds:.0f} s"
     )
-    print(f"wrote {s.calibration_path} and {s.report_path}")
+    print(f"wrote {s.calibration_path}, {s.report_path} and {s.summary_path}")
     return 0

@@ -59,6 +59,7 @@ def test_tiny_calibration_end_to_end(tmp_path):
     assert "Fitted parameters" in text and "Validation signals" in text
     for p in s.figures.values():
         assert p.exists() and p.stat().st_size > 1000
+    _summary_matches_report(s)
     # other fit settings, same renders: nothing rendered again
     s2 = run_calibration(
         replace(
@@ -73,6 +74,53 @@ def test_tiny_calibration_end_to_end(tmp_path):
     assert s2.parameters["directional_exponent"][0] == 1.0
     assert "crosstalk_scale_led" not in s2.parameters
     assert s2.trajectory is None and "Moving trajectory" not in s2.report_path.read_text()
+    _summary_matches_report(s2)  # the differential validation is not an extra
+
+
+def _summary_matches_report(s):
+    """summary.json holds the result's figures, written last; report.md's first row per
+    light (the differential table comes first) shows the same values."""
+    import math
+
+    from scenes.calibrate.report import load_summary
+
+    sm = load_summary(s.summary_path)
+    assert s.summary_path.parent == s.report_path.parent
+    assert s.summary_path.stat().st_mtime_ns >= s.report_path.stat().st_mtime_ns
+    assert sm["lights"] == list(s.settings.lights) and sm["scale"] == "tiny"
+    md = s.report_path.read_text().splitlines()
+    first_light_row = md.index(next(x for x in md if x.startswith("| ambient |")))
+    assert first_light_row < md.index("## Validation signals (textures and poses not in the fit)")
+    for lt, m in s.differential.metrics.items():
+        d = sm["differential"][lt]
+        assert d["all_pass"] == m["all_pass"] and d["pass"] == m["pass"]
+        for sig in ("s_cos", "s_sin"):
+            for k, v in m["poses"][sig].items():
+                assert d["poses"][sig][k] == pytest.approx(v, rel=1e-12, nan_ok=True)
+        assert d["trajectory"]["phase_error_deg"] == m["trajectory"]["phase_error_deg"]
+        row = next(x for x in md if x.startswith(f"| {lt} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        want = [
+            (d["poses"][sig][k], 100, 0.005)
+            for sig in ("s_cos", "s_sin")
+            for k in ("rel_rms", "excess_rel_rms", "noise_rel")
+        ]
+        want += [(d["poses"][sig]["correlation"], 1, 5e-6) for sig in ("s_cos", "s_sin")]
+        want += [(d["trajectory"]["frequency_rel_error"], 100, 5e-4)]
+        want += [(d["trajectory"]["phase_error_deg"], 1, 0.005)]
+        for cell, (v, scale, tol) in zip(cells[1:], want, strict=False):
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                assert cell == "n/a"
+            else:
+                assert float(cell.rstrip(" %")) == pytest.approx(v * scale, abs=tol * 1.001)
+        assert cells[-1] == (
+            "pass"
+            if d["all_pass"]
+            else "FAIL: " + ", ".join(k for k, ok in d["pass"].items() if not ok)
+        )
+    for lt, m in s.validation.metrics.items():
+        got = sm["detectors"][lt]["after_optics"]["rel_rms_detectors"]
+        assert got == m["after_optics"]["rel_rms_detectors"]
 
 
 def test_calibration_settings_name_bad_values(tmp_path):

@@ -47,6 +47,14 @@ def test_report_numbers_come_from_this_run(demo):
     md = s.report_md.read_text()
     # calibration parameters: the report's table equals the run's calibration summary
     cal = json.loads((out / "steps" / "calibration.json").read_text())["result"]
+    # the differential rows come first, and they are the run's summary.json
+    from scenes.calibrate.report import differential_table, load_summary
+
+    table = differential_table(load_summary(cal["summary_path"])["differential"])
+    lines = md.splitlines()
+    at = [lines.index(x) for x in table]
+    assert at == list(range(at[0], at[0] + len(table)))
+    assert at[-1] < lines.index("Validation on renders not used in the fit:")
     for name, (value, err) in cal["parameters"].items():
         row = next(line for line in md.splitlines() if line.startswith(f"| {name} |"))
         shown = [float(x) for x in _numbers(row)]
