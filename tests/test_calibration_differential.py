@@ -59,6 +59,8 @@ def test_beyond_noise_removes_known_noise():
         tol = 2 * m["excess_resolution"] if g == 0 else 0.003
         assert m["excess_rel_rms"] == pytest.approx(g, abs=tol)
         assert m["correlation"] == pytest.approx(1 / np.sqrt(1.01), abs=1e-3)
+        # an exact prediction's correlation with these renders: the ceiling
+        assert m["correlation_ceiling"] == pytest.approx(1 / np.sqrt(1.01), abs=1e-3)
     with pytest.raises(ValueError, match="one shape"):
         signal_error_metrics(ren[:5], se[:4], ren[:5])
 

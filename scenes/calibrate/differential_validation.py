@@ -46,6 +46,8 @@ def signal_error_metrics(ren: np.ndarray, se: np.ndarray, sim: np.ndarray) -> di
     Pearson's over the samples. ``excess_resolution`` = noise_rel (2 / n)^(1/4) is the
     figure one standard deviation of the n-sample noise power (Gaussian: sqrt(2 / n)
     mean(se^2)) alone produces: an excess below it is not resolved.
+    ``correlation_ceiling`` = sqrt(1 - mean(se^2) / var(ren)) is the correlation an exact
+    prediction has with renders of this noise.
     """
     ren, se, sim = (np.ravel(np.asarray(a, float)) for a in (ren, se, sim))
     if not (ren.shape == se.shape == sim.shape) or ren.size < 2:
@@ -55,13 +57,16 @@ def signal_error_metrics(ren: np.ndarray, se: np.ndarray, sim: np.ndarray) -> di
         )
     err2, n2, p2 = np.mean((sim - ren) ** 2), np.mean(se**2), np.mean(ren**2)
     sig2 = max(p2 - n2, 1e-300)
-    corr = float(np.corrcoef(ren, sim)[0, 1]) if ren.std() > 0 and sim.std() > 0 else float("nan")
+    ok = ren.std() > 0 and sim.std() > 0
+    corr = float(np.corrcoef(ren, sim)[0, 1]) if ok else float("nan")
+    ceil = math.sqrt(max(1.0 - n2 / ren.var(), 0.0)) if ren.std() > 0 else float("nan")
     return {
         "rel_rms": float(math.sqrt(err2 / p2)),
         "excess_rel_rms": float(math.sqrt(max(err2 - n2, 0.0) / sig2)),
         "noise_rel": float(math.sqrt(n2 / sig2)),
         "excess_resolution": float(math.sqrt(n2 / sig2) * (2.0 / ren.size) ** 0.25),
         "correlation": corr,
+        "correlation_ceiling": ceil,
         "n": int(ren.size),
     }
 
@@ -112,7 +117,7 @@ def spectral_metrics(
     }
     if expected_hz is not None:
         out["frequency_expected_hz"] = float(expected_hz)
-        out["frequency_rendered_vs_expected"] = abs(f_ren / expected_hz - 1.0)
+        out["frequency_rendered_vs_expected"] = abs(abs(f_ren) / expected_hz - 1.0)
     return out
 
 

@@ -293,6 +293,23 @@ def _differential_section(res: CalibrationResult, table: list[str]) -> list[str]
             f"{_pct(t['s_sin']['rel_rms'])} | {t['s_cos']['correlation']:.5f}, "
             f"{t['s_sin']['correlation']:.5f} |"
         )
+    L += [
+        "",
+        "What the render noise alone allows on the poses: *resolution* = noise (2 / n)^(1/4) "
+        "(an error beyond noise below it is not resolved by n poses), *correlation "
+        "ceiling* = the correlation of an exact prediction with renders of this noise.",
+        "",
+        "| light | poses | resolution s_cos, s_sin | correlation ceiling s_cos, s_sin |",
+        "|---|---:|---:|---:|",
+    ]
+    for lt in lights:
+        p = dv.metrics[lt]["poses"]
+        L.append(
+            f"| {lt} | {p['s_cos']['n']} | {_pct(p['s_cos']['excess_resolution'])}, "
+            f"{_pct(p['s_sin']['excess_resolution'])} | "
+            f"{_num(p['s_cos']['correlation_ceiling'], '{:.5f}')}, "
+            f"{_num(p['s_sin']['correlation_ceiling'], '{:.5f}')} |"
+        )
     return L + [""]
 
 
