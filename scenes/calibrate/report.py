@@ -238,7 +238,7 @@ DIFFERENTIAL_HEADER = (
 def differential_table(differential: dict) -> list[str]:
     """Markdown table of the differential validation, one row per light, from
     ``summary()["differential"]`` (what report.md and the demo's report show first)."""
-    L = [DIFFERENTIAL_HEADER, "|---|" + "---:|" * 11 + "---|"]
+    L = [DIFFERENTIAL_HEADER, "|---|" + "---:|" * 10 + "---|"]
     for lt, m in differential.items():
         p, t = m["poses"], m["trajectory"]
         failed = [k for k, ok in m["pass"].items() if not ok]
