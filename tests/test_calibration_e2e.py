@@ -82,7 +82,7 @@ def _summary_matches_report(s):
     light (the differential table comes first) shows the same values."""
     import math
 
-    from scenes.calibrate.report import load_summary
+    from scenes.calibrate.report import DIFFERENTIAL_HEADER, load_summary
 
     sm = load_summary(s.summary_path)
     assert s.summary_path.parent == s.report_path.parent
@@ -100,6 +100,8 @@ def _summary_matches_report(s):
         assert d["trajectory"]["phase_error_deg"] == m["trajectory"]["phase_error_deg"]
         row = next(x for x in md if x.startswith(f"| {lt} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
+        hi = md.index(DIFFERENTIAL_HEADER)
+        assert len(cells) == DIFFERENTIAL_HEADER.count("|") - 1 == md[hi + 1].count("|") - 1
         want = [
             (d["poses"][sig][k], 100, 0.005)
             for sig in ("s_cos", "s_sin")
