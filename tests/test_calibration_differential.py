@@ -110,4 +110,7 @@ def test_targets_pass_an_exact_prediction_and_fail_corrupted_ones():
     assert gain["pass"]["correlation"] and gain["pass"]["frequency_rel_error"]
     assert not gain["pass"]["excess_rel_rms"] and not gain["all_pass"]
     assert gain["poses"]["s_cos"]["excess_rel_rms"] == pytest.approx(0.05, abs=0.002)
+    # ... and it is a pure scale error: gain 1 / 1.05, nothing left after it
+    assert gain["poses"]["s_cos"]["gain"] == pytest.approx(1 / 1.05, rel=1e-3)
+    assert gain["poses"]["s_cos"]["excess_after_gain"] < 0.002
     assert TARGETS["excess_rel_rms"] == 0.02 and TARGETS["phase_error_deg"] == 0.5

@@ -47,7 +47,9 @@ def signal_error_metrics(ren: np.ndarray, se: np.ndarray, sim: np.ndarray) -> di
     figure one standard deviation of the n-sample noise power (Gaussian: sqrt(2 / n)
     mean(se^2)) alone produces: an excess below it is not resolved.
     ``correlation_ceiling`` = sqrt(1 - mean(se^2) / var(ren)) is the correlation an exact
-    prediction has with renders of this noise.
+    prediction has with renders of this noise. ``gain`` = sum(ren sim) / sum(sim^2) (the
+    least-squares ren ~ gain sim) and ``excess_after_gain``, the beyond-noise error of
+    gain x sim, tell a scale error from a shape error.
     """
     ren, se, sim = (np.ravel(np.asarray(a, float)) for a in (ren, se, sim))
     if not (ren.shape == se.shape == sim.shape) or ren.size < 2:
@@ -60,6 +62,9 @@ def signal_error_metrics(ren: np.ndarray, se: np.ndarray, sim: np.ndarray) -> di
     ok = ren.std() > 0 and sim.std() > 0
     corr = float(np.corrcoef(ren, sim)[0, 1]) if ok else float("nan")
     ceil = math.sqrt(max(1.0 - n2 / ren.var(), 0.0)) if ren.std() > 0 else float("nan")
+    ss = float(np.sum(sim**2))
+    gain = float(np.sum(ren * sim) / ss) if ss > 0 else float("nan")
+    err2g = np.mean((gain * sim - ren) ** 2) if ss > 0 else float("nan")
     return {
         "rel_rms": float(math.sqrt(err2 / p2)),
         "excess_rel_rms": float(math.sqrt(max(err2 - n2, 0.0) / sig2)),
@@ -67,6 +72,8 @@ def signal_error_metrics(ren: np.ndarray, se: np.ndarray, sim: np.ndarray) -> di
         "excess_resolution": float(math.sqrt(n2 / sig2) * (2.0 / ren.size) ** 0.25),
         "correlation": corr,
         "correlation_ceiling": ceil,
+        "gain": gain,
+        "excess_after_gain": float(math.sqrt(max(err2g - n2, 0.0) / sig2)),
         "n": int(ren.size),
     }
 

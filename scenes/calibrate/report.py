@@ -299,16 +299,23 @@ def _differential_section(res: CalibrationResult, table: list[str]) -> list[str]
         "(an error beyond noise below it is not resolved by n poses), *correlation "
         "ceiling* = the correlation of an exact prediction with renders of this noise.",
         "",
-        "| light | poses | resolution s_cos, s_sin | correlation ceiling s_cos, s_sin |",
-        "|---|---:|---:|---:|",
+        "*Gain*: the least-squares rendered / predicted scale; *beyond noise after gain*: "
+        "the error left once the prediction is scaled by it (a scale error vanishes there).",
+        "",
+        "| light | poses | resolution s_cos, s_sin | correlation ceiling s_cos, s_sin "
+        "| gain s_cos, s_sin | beyond noise after gain s_cos, s_sin |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for lt in lights:
         p = dv.metrics[lt]["poses"]
+        c, s = p["s_cos"], p["s_sin"]
         L.append(
-            f"| {lt} | {p['s_cos']['n']} | {_pct(p['s_cos']['excess_resolution'])}, "
-            f"{_pct(p['s_sin']['excess_resolution'])} | "
-            f"{_num(p['s_cos']['correlation_ceiling'], '{:.5f}')}, "
-            f"{_num(p['s_sin']['correlation_ceiling'], '{:.5f}')} |"
+            f"| {lt} | {c['n']} | {_pct(c['excess_resolution'])}, "
+            f"{_pct(s['excess_resolution'])} | "
+            f"{_num(c['correlation_ceiling'], '{:.5f}')}, "
+            f"{_num(s['correlation_ceiling'], '{:.5f}')} | "
+            f"{_num(c['gain'], '{:.4f}')}, {_num(s['gain'], '{:.4f}')} | "
+            f"{_pct(c['excess_after_gain'])}, {_pct(s['excess_after_gain'])} |"
         )
     return L + [""]
 
