@@ -231,6 +231,16 @@ class DifferentialValidation:
     targets: dict
 
 
+def _rendered(r: dict) -> dict:
+    """A record's rendered signals under :func:`differential_metrics`'s names."""
+    return {
+        "s_cos": r["ren_cos"],
+        "s_sin": r["ren_sin"],
+        "s_cos_stderr": r["se_cos"],
+        "s_sin_stderr": r["se_sin"],
+    }
+
+
 def validate_differential(rig, detector, light_fits: dict, progress=None) -> DifferentialValidation:
     """Render s_cos, s_sin directly (mirrored common random numbers, per-pose standard
     errors) on the validation textures at poses drawn apart from :func:`validate`'s, and
@@ -250,8 +260,8 @@ def validate_differential(rig, detector, light_fits: dict, progress=None) -> Dif
     for li, lt in enumerate(s.lights):
         cfg = light_config(lt)
         cal = (detector, light_fits[lt])
-        k = DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1
-        spp, tspp = spec.diff_spp * k, spec.diff_traj_spp * k
+        mult = DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1
+        spp, tspp = spec.diff_spp * mult, spec.diff_traj_spp * mult
         spps[lt] = (spp, tspp)
         rng = np.random.default_rng(s.seed + 4000 + li)
         say(f"differential: {lt}, {len(spec.val_textures)} textures at {spp} spp")
@@ -287,20 +297,10 @@ def validate_differential(rig, detector, light_fits: dict, progress=None) -> Dif
             "sim_sin": st[:, 2] - st[:, 3],
         }
         records[lt] = {"poses": pr, "trajectory": tr}
-
-        def as_ren(r):
-            return {
-                "s_cos": r["ren_cos"],
-                "s_sin": r["ren_sin"],
-                "s_cos_stderr": r["se_cos"],
-                "s_sin_stderr": r["se_sin"],
-                "t": r.get("t"),
-            }
-
         metrics[lt] = differential_metrics(
-            as_ren(pr),
+            _rendered(pr),
             {"s_cos": pr["sim_cos"], "s_sin": pr["sim_sin"]},
-            as_ren(tr),
+            {**_rendered(tr), "t": tr["t"]},
             {"s_cos": tr["sim_cos"], "s_sin": tr["sim_sin"]},
             min_abs_hz=geo_f / 3,  # the texture's drift below a third of the carrier
             expected_hz=geo_f,
