@@ -118,9 +118,9 @@ def test_trajectory_replays_compiled_kernels_and_matches_single_steps():
     for an occasional seed.)"""
     import drjit as dr
 
+    from optics.io import derive_seed
     from optics.trajectory import straight_run
     from scenes.differential import measure_differential, render_differential_trajectory
-    from scenes.render import _seed64
     from scenes.scene import Pose
 
     sc = _scene("daylight")
@@ -135,7 +135,7 @@ def test_trajectory_replays_compiled_kernels_and_matches_single_steps():
     assert launches and all(h["cache_hit"] for h in launches)
     i = 2
     pose = Pose(traj.x_m[i], traj.y_m[i], traj.yaw_rad[i], traj.h_m[i])
-    one = measure_differential(sc, pose, 1 << 12, _seed64("dtraj", 1, i) % (1 << 62))
+    one = measure_differential(sc, pose, 1 << 12, derive_seed("dtraj", 1, i, bits=64) % (1 << 62))
     assert ts.s_cos[i] == one.s_cos and ts.s_sin_stderr[i] == one.s_sin_stderr
     rc, rs = ts.relative_noise()
     assert rc == pytest.approx(np.sqrt(np.mean(ts.s_cos_stderr**2) / np.mean(ts.s_cos**2)))
