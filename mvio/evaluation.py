@@ -605,7 +605,7 @@ def table3_markdown(records: list[dict], rates, aligned: bool = ATE_ALIGN_DEFAUL
             means = {k: np.mean(cells[(k, env)][j]) for _, k in rows if len(cells[(k, env)][j])}
             best[(env, j)] = min(means, key=means.get) if means else None
     n = {env: sum(r["environment"] == env for r in records) for env in envs}
-    kind = "SE(2)-aligned" if aligned else "unaligned"
+    kind = "aligned as evo_ape -a" if aligned else "unaligned"
     lines = [
         "**Table III. Minimalist Odometry Performance** (synthetic suite; "
         f"{n['indoor']} indoor, {n['outdoor']} outdoor trajectories; ATE {kind}, "
@@ -634,7 +634,7 @@ def table4_markdown(records: list[dict], resolutions, aligned: bool = ATE_ALIGN_
     flow = [r for r in records if r.get("flow")]
     seg = [r["flow"]["segment_s"][1] - r["flow"]["segment_s"][0] for r in flow]
     rate = flow[0]["flow"]["ours"]["rate_hz"] if flow else FLOW_RATE_OURS_HZ
-    kind = "SE(2)-aligned" if aligned else "unaligned"
+    kind = "aligned as evo_ape -a" if aligned else "unaligned"
     lines = [
         "**Table IV. Comparison with Camera-Based Optical Flow** (synthetic indoor suite; "
         f"{len(flow)} trajectories, evaluated on segments of {np.mean(seg) if seg else 0:.0f} s "
