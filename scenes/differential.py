@@ -241,7 +241,7 @@ class _PairTracer(_Tracer):
         self.setup = setup
         self.sigma = float(sigma)
 
-    def _led_point(self, u1, u2):
+    def led_point(self, u1, u2):
         c, _nl, e1, e2 = led_frame(self.cfg)
         s1, s2 = self.setup.led_sign if self.sigma < 0 else (1.0, 1.0)
         a, b = s1 * (2 * u1 - 1), s2 * (2 * u2 - 1)
@@ -255,7 +255,7 @@ class _PairTracer(_Tracer):
         if self.sky_on:
             e += self._sky_irradiance(p_w, p_off, n_w, rng, active)
         if self.led_on:
-            e += self._led_irradiance(p_off, n_w, rng, active)
+            e += self.led_irradiance(p_off, n_w, rng, active)
         return e
 
     def _sky_irradiance(self, p_w, p_off, n_w, rng, active):
@@ -299,52 +299,6 @@ class _PairTracer(_Tracer):
         tr = self.rig_transmission(p_off, d, dr.inf, active & vis)
         # L V cos / pdf, pdf = (cos / pi) (w + (1 - w) [in band] / sin^2 e_band)
         return dr.select(vis, math.pi * self.sky_radiance(d) * tr / denom, 0.0)
-
-    def _led_irradiance(self, p_off, n_w, rng, active):
-        """One area sample of the LED's irradiance at p_off (as the stock estimator)."""
-        dr, mi = self.dr, self.mi
-        _c, nl, _e1, _e2 = led_frame(self.cfg)
-        u1, u2 = rng.next_float32(), rng.next_float32()
-        y_w = self.frame.to_world_p(self._led_point(u1, u2))
-        nl_w = self.frame.to_world_v(mi.Vector3f(*[float(v) for v in nl]))
-        dv = y_w - p_off
-        r2 = dr.squared_norm(dv)
-        r = dr.sqrt(r2)
-        dn = dv / r
-        cos_p = dr.maximum(dr.dot(n_w, dn), 0.0)
-        cos_l = dr.maximum(-dr.dot(nl_w, dn), 0.0)
-        g = self.cfg.led.radiance * self.cfg.led.size_m**2 * cos_p * cos_l / r2
-        act = active & (g > 0)
-        maxt = r * (1 - 1e-5)
-        vis = self.terrain_visible(p_off, dn, maxt, act)
-        tr = self.rig_transmission(p_off, dn, maxt, act & vis)
-        return dr.select(act & vis, g * tr, 0.0)
-
-    def direct_led(self, q_s, rng, active, resp_exponent: float):
-        """One LED sample of the light reaching q_s directly, weighted by cos^n: the stock
-        estimator's, with the (mirrored) LED point of this path."""
-        dr, mi = self.dr, self.mi
-        _c, nl, _e1, _e2 = led_frame(self.cfg)
-        y = self._led_point(rng.next_float32(), rng.next_float32())
-        dv = y - q_s
-        r2 = dr.squared_norm(dv)
-        r = dr.sqrt(r2)
-        dn = dv / r
-        cos_i = dr.maximum(-dn.z, 0.0)
-        cos_l = dr.maximum(-(dn.x * nl[0] + dn.y * nl[1] + dn.z * nl[2]), 0.0)
-        resp = dr.power(cos_i, resp_exponent) if resp_exponent != 1.0 else cos_i
-        g = self.cfg.led.radiance * self.cfg.led.size_m**2 * cos_l * resp / r2
-        act = active & (g > 0)
-        maxt = r * (1 - 1e-5)
-        blocked = self.s.rig_scene.ray_test(mi.Ray3f(mi.Ray3f(q_s, dn), maxt), act)
-        tz, fid, trans = self.film_crossing(q_s, dn, act)
-        trans = dr.select((fid < 4) & (tz < maxt), trans, 1.0)
-        o_w = self.frame.to_world_p(q_s)
-        d_w = self.frame.to_world_v(dn)
-        vis = act & ~blocked & (self.frame.to_world_p(y).z > 0)
-        if self.s.ground_scene is not None:
-            vis &= ~self.s.ground_scene.ray_test(mi.Ray3f(mi.Ray3f(o_w, d_w), maxt), vis)
-        return dr.select(vis, g * trans, 0.0)
 
 
 def _sample_film(setup: _Setup, tr: _Tracer, j, u_r, u_c, sigma: float):

@@ -223,29 +223,35 @@ class _Tracer:
             tr = self.rig_transmission(p_off, d, dr.inf, active & vis)
             e += dr.select(vis, math.pi * self.sky_radiance(d) * tr, 0.0)
         if self.led_on:
-            c, nl, e1, e2 = led_frame(self.cfg)
-            u1, u2 = rng.next_float32(), rng.next_float32()
-            y_s = mi.Point3f(
-                c[0] + (2 * u1 - 1) * e1[0] + (2 * u2 - 1) * e2[0],
-                c[1] + (2 * u1 - 1) * e1[1] + (2 * u2 - 1) * e2[1],
-                c[2] + (2 * u1 - 1) * e1[2] + (2 * u2 - 1) * e2[2],
-            )
-            y_w = self.frame.to_world_p(y_s)
-            nl_w = self.frame.to_world_v(mi.Vector3f(*[float(v) for v in nl]))
-            dv = y_w - p_off
-            r2 = dr.squared_norm(dv)
-            r = dr.sqrt(r2)
-            dn = dv / r
-            cos_p = dr.maximum(dr.dot(n_w, dn), 0.0)
-            cos_l = dr.maximum(-dr.dot(nl_w, dn), 0.0)
-            area = self.cfg.led.size_m**2
-            g = self.cfg.led.radiance * area * cos_p * cos_l / r2
-            act = active & (g > 0)
-            maxt = r * (1 - 1e-5)
-            vis = self.terrain_visible(p_off, dn, maxt, act)
-            tr = self.rig_transmission(p_off, dn, maxt, act & vis)
-            e += dr.select(act & vis, g * tr, 0.0)
+            e += self.led_irradiance(p_off, n_w, rng, active)
         return e
+
+    def led_point(self, u1, u2):
+        """The point of the LED's square face (sensor frame) for uniform (u1, u2)."""
+        c, _nl, e1, e2 = led_frame(self.cfg)
+        a, b = 2 * u1 - 1, 2 * u2 - 1
+        return self.mi.Point3f(*[c[i] + a * e1[i] + b * e2[i] for i in range(3)])
+
+    def led_irradiance(self, p_off, n_w, rng, active):
+        """One area sample of the LED's irradiance at the (offset) ground point p_off with
+        normal n_w: L A cos(theta_p) cos(theta_l) / r^2, with terrain and rig occlusion."""
+        dr, mi = self.dr, self.mi
+        _c, nl, _e1, _e2 = led_frame(self.cfg)
+        u1, u2 = rng.next_float32(), rng.next_float32()
+        y_w = self.frame.to_world_p(self.led_point(u1, u2))
+        nl_w = self.frame.to_world_v(mi.Vector3f(*[float(v) for v in nl]))
+        dv = y_w - p_off
+        r2 = dr.squared_norm(dv)
+        r = dr.sqrt(r2)
+        dn = dv / r
+        cos_p = dr.maximum(dr.dot(n_w, dn), 0.0)
+        cos_l = dr.maximum(-dr.dot(nl_w, dn), 0.0)
+        g = self.cfg.led.radiance * self.cfg.led.size_m**2 * cos_p * cos_l / r2
+        act = active & (g > 0)
+        maxt = r * (1 - 1e-5)
+        vis = self.terrain_visible(p_off, dn, maxt, act)
+        tr = self.rig_transmission(p_off, dn, maxt, act & vis)
+        return dr.select(act & vis, g * tr, 0.0)
 
     # ---------------------------------------------------------- primary rays
     def direct_led(self, q_s, rng, active, resp_exponent: float):
@@ -255,13 +261,9 @@ class _Tracer:
         Returns (value, film id crossed).
         """
         dr, mi = self.dr, self.mi
-        c, nl, e1, e2 = led_frame(self.cfg)
+        _c, nl, _e1, _e2 = led_frame(self.cfg)
         u1, u2 = rng.next_float32(), rng.next_float32()
-        y = mi.Point3f(
-            c[0] + (2 * u1 - 1) * e1[0] + (2 * u2 - 1) * e2[0],
-            c[1] + (2 * u1 - 1) * e1[1] + (2 * u2 - 1) * e2[1],
-            c[2] + (2 * u1 - 1) * e1[2] + (2 * u2 - 1) * e2[2],
-        )
+        y = self.led_point(u1, u2)
         dv = y - q_s
         r2 = dr.squared_norm(dv)
         r = dr.sqrt(r2)
