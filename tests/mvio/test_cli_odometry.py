@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from evo_reference import evo_ape as _evo_ape
 
 from codesign.analytic import AnalyticalDecoder
 from mvio.cli import main
@@ -52,21 +53,6 @@ def sim_log(tmp_path_factory):
         name="sim41k6",
     )
     return save_log(log, tmp_path_factory.mktemp("log") / "run.npz")
-
-
-def _evo_ape(ref_file, est_file, align):
-    from evo.core import metrics as evo_metrics
-    from evo.core import sync
-    from evo.tools import file_interface
-
-    tr = file_interface.read_tum_trajectory_file(str(ref_file))
-    te = file_interface.read_tum_trajectory_file(str(est_file))
-    tr, te = sync.associate_trajectories(tr, te)
-    if align:
-        te.align(tr, correct_scale=False)
-    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
-    ape.process_data((tr, te))
-    return float(ape.get_statistic(evo_metrics.StatisticsType.rmse))
 
 
 def test_the_simulated_log_is_a_41k6_recording_with_flicker(sim_log):

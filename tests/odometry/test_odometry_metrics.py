@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from evo_reference import evo_ape as _evo_ape
 
 from odometry.fusion import integrate_unicycle
 from odometry.metrics import (
@@ -82,22 +83,6 @@ def test_tum_round_trip(tmp_path):
     np.testing.assert_allclose(np.unwrap(back.yaw_rad), np.unwrap(r.yaw_rad), atol=1e-8)
     first = p.read_text().splitlines()[1].split()
     assert len(first) == 8 and float(first[3]) == 0.0
-
-
-def _evo_ape(ref_file, est_file, align: bool) -> float:
-    """``evo_ape tum ref_file est_file [-a]``, through evo's Python API."""
-    from evo.core import metrics as evo_metrics
-    from evo.core import sync
-    from evo.tools import file_interface
-
-    tr = file_interface.read_tum_trajectory_file(str(ref_file))
-    te = file_interface.read_tum_trajectory_file(str(est_file))
-    tr, te = sync.associate_trajectories(tr, te)
-    if align:
-        te.align(tr, correct_scale=False)
-    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
-    ape.process_data((tr, te))
-    return float(ape.get_statistic(evo_metrics.StatisticsType.rmse))
 
 
 def _noisy_estimates(ref):
