@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -403,7 +404,7 @@ def _check_value(where: str, key: str, value, tp, default):
     """Validate one TOML value against a dataclass field type; return the converted value."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):
         if value is None:
             return None
         non_none = [a for a in args if a is not type(None)]
