@@ -180,7 +180,9 @@ class AblationError(ValueError):
     """A cell folder that does not belong to its config (names the folder)."""
 
 
-def _read_cell(path: Path, want_hash: str) -> dict | None:
+def read_cell(path: Path, want_hash: str) -> dict | None:
+    """A cell file (JSON with ``config_hash``) if it exists, None if not; one that records
+    another hash than ``want_hash`` raises :class:`AblationError` naming it."""
     if not path.exists():
         return None
     cell = json.loads(path.read_text())
@@ -192,8 +194,10 @@ def _read_cell(path: Path, want_hash: str) -> dict | None:
     return cell
 
 
-def _trained_run(vcfg: Config, run_dir: Path, ds, prep_fn, progress: bool) -> float:
-    """Train the cell's run (or continue it from its checkpoint); the training seconds."""
+def train_cell(vcfg: Config, run_dir: Path, ds, prep_fn, progress: bool) -> float:
+    """Train the cell's run (or continue it from its checkpoint, which must hold this
+    config); nothing when it is finished (``metrics.json``). Returns the training seconds.
+    ``prep_fn()`` gives the prepared views of ``ds`` (called only when training)."""
     if (run_dir / "metrics.json").exists():
         return float(json.loads((run_dir / "metrics.json").read_text()).get("wall_s", 0.0))
     ck = run_dir / "checkpoint.pt"
@@ -240,7 +244,7 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
     """One Table I cell, computed once: ``cell.json`` is written atomically when complete."""
     d = cell_dir(out, key, vcfg)
     h = cell_hash(vcfg)
-    cell = _read_cell(d / "cell.json", h)
+    cell = read_cell(d / "cell.json", h)
     if cell is not None:
         return cell
     target = ds.windows["test"].target.numpy()
@@ -249,7 +253,7 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
         decoder, pred = _analytic(vcfg, ds, prep_fn())
         extra = {"decoder": decoder, "wall_s": round(time.time() - t0, 2)}
     else:
-        wall = _trained_run(vcfg, d, ds, prep_fn, progress)
+        wall = train_cell(vcfg, d, ds, prep_fn, progress)
         m = json.loads((d / "metrics.json").read_text())
         pred = _predict_model(load_trained_model(d), ds.windows["test"], prep_fn()["test"], vcfg)
         extra = {"val": m["val"], "mask": m.get("mask"), "wall_s": wall}
@@ -272,10 +276,10 @@ def _height_cell(vcfg: Config, out: Path, ds_r, prep_fn, test_sets: dict, progre
     d = cell_dir(out, "learned_gabor", vcfg)
     h = cell_hash(vcfg)
     ranges = [f"{q:g}" for q in test_sets]
-    cell = _read_cell(d / "height_cell.json", h)
+    cell = read_cell(d / "height_cell.json", h)
     if cell is not None and cell["ranges"] == ranges:
         return cell
-    wall = _trained_run(vcfg, d, ds_r, prep_fn, progress)
+    wall = train_cell(vcfg, d, ds_r, prep_fn, progress)
     model = load_trained_model(d)
     row = {f"{q:g}": _eval_model(model, w, pq, vcfg) for q, (w, pq) in test_sets.items()}
     cell = {

@@ -143,6 +143,23 @@ class Windows:
     def __len__(self) -> int:
         return int(self.poses.shape[0])
 
+    def select(self, idx) -> Windows:
+        """The windows at ``idx`` (a slice, or integer indices), in that order."""
+        if isinstance(idx, slice):
+            idx = np.arange(len(self))[idx]
+        idx = np.asarray(idx, dtype=np.int64)
+        t = torch.as_tensor(idx)
+        return Windows(
+            self.poses[t],
+            self.target[t],
+            self.target_rev[t],
+            [self.grounds[i] for i in idx],
+            self.traj[idx],
+            self.start[idx],
+            self.h_scale[idx],
+            self.mosaic_seed[idx],
+        )
+
     def record(self) -> dict:
         return {
             "traj": self.traj.tolist(),

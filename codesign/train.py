@@ -314,18 +314,7 @@ class SplitData:
 def shard(w: D.Windows, rank: int, world: int) -> D.Windows:
     if world == 1:
         return w
-    idx = np.arange(rank, len(w), world)
-    t = torch.as_tensor(idx)
-    return D.Windows(
-        w.poses[t],
-        w.target[t],
-        w.target_rev[t],
-        [w.grounds[i] for i in idx],
-        w.traj[idx],
-        w.start[idx],
-        w.h_scale[idx],
-        w.mosaic_seed[idx],
-    )
+    return w.select(np.arange(rank, len(w), world))
 
 
 def make_split_data(
@@ -507,6 +496,65 @@ class RunLog:
             self.tb.close()
 
 
+@dataclass(frozen=True)
+class TrainLog:
+    """A run's ``log.csv`` as columns (:func:`read_log`).
+
+    Attributes:
+        path: the file read.
+        columns: every :data:`LOG_FIELDS` column as a float64 array, one entry per row, NaN
+            where the row leaves the cell empty (``val_rmse`` / ``val_mae`` outside the
+            end-of-epoch rows, ``mask_lr`` without learned masks).
+    """
+
+    path: Path
+    columns: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.columns["step"])
+
+    @property
+    def steps(self) -> np.ndarray:
+        return self.columns["step"].astype(np.int64)
+
+    def validation(self) -> tuple[np.ndarray, np.ndarray]:
+        """(steps, validation RMSE in m/s) of the rows that hold a validation (one per
+        epoch), in the file's order."""
+        keep = ~np.isnan(self.columns["val_rmse"])
+        return self.steps[keep], self.columns["val_rmse"][keep]
+
+
+def read_log(run_dir: str | Path) -> TrainLog:
+    """Read the ``log.csv`` that :class:`RunLog` writes in a run folder (the one reader of
+    that file). Raises :class:`TrainError` naming the file when it is missing, its header is
+    not :data:`LOG_FIELDS`, or a cell is not a number (with its line and column)."""
+    path = Path(run_dir) / "log.csv"
+    if not path.is_file():
+        raise TrainError(f"no training log at {str(path)!r}")
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None or tuple(header) != LOG_FIELDS:
+            raise TrainError(
+                f"{str(path)!r} is not a training log: header {header!r}, expected "
+                f"{list(LOG_FIELDS)}"
+            )
+        cols: dict[str, list[float]] = {k: [] for k in LOG_FIELDS}
+        for line, row in enumerate(reader, start=2):
+            if len(row) != len(LOG_FIELDS):
+                raise TrainError(
+                    f"{str(path)!r} line {line}: {len(row)} cells, expected {len(LOG_FIELDS)}"
+                )
+            for k, v in zip(LOG_FIELDS, row):
+                try:
+                    cols[k].append(float(v) if v != "" else math.nan)
+                except ValueError:
+                    raise TrainError(
+                        f"{str(path)!r} line {line}: {k} = {v!r} is not a number"
+                    ) from None
+    return TrainLog(path, {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()})
+
+
 # ------------------------------------------------------------------------------ train
 @dataclass
 class TrainResult:
@@ -616,6 +664,12 @@ def train(
 
     # ---- data
     ds = dataset if dataset is not None else D.build_dataset(cfg)
+    if ckpt is not None and "split" in ckpt and ckpt["split"] != ds.split_json():
+        raise TrainError(
+            f"{out}: the windows to resume with are not the ones this run was trained on "
+            f"(the split stored in {CHECKPOINT} and split.json); a run trained on windows "
+            "passed in (mvio ablate, mvio curve) resumes through the command that made it"
+        )
     mask = build_mask(cfg)
     if ckpt is not None:
         mask.load_state_dict(ckpt["mask"])

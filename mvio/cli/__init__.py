@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = (
     "odometry",
     "train",
     "ablate",
+    "curve",
     "render",
     "demo",
     "calibrate",

@@ -216,3 +216,52 @@ def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
         assert configure_threads(0, load=0.0) == 1  # and OMP_NUM_THREADS caps the choice
     finally:
         torch.set_num_threads(before)
+
+
+def test_read_log_gives_every_column_of_log_csv(run):
+    import csv
+    import math
+
+    from codesign.train import LOG_FIELDS, read_log
+
+    out, res = run
+    log = read_log(out)
+    with open(out / "log.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(log) == len(rows) == res.steps
+    for k in LOG_FIELDS:
+        want = [float(r[k]) if r[k] != "" else math.nan for r in rows]
+        assert np.array_equal(log.columns[k], want, equal_nan=True), k
+    steps, val = log.validation()  # the end-of-epoch rows, exactly as written
+    assert steps.tolist() == [int(r["step"]) for r in rows if r["val_rmse"]]
+    assert val.tolist() == [float(r["val_rmse"]) for r in rows if r["val_rmse"]]
+    m = json.loads((out / "metrics.json").read_text())
+    assert val[-1] == m["val"]["rmse_m_s"]  # the last epoch's validation is the final model's
+
+
+def test_read_log_names_the_file_and_the_bad_cell(run, tmp_path):
+    from codesign.train import read_log
+
+    with pytest.raises(TrainError, match="no training log at .*log.csv"):
+        read_log(tmp_path)
+    text = (run[0] / "log.csv").read_text().splitlines()
+    (tmp_path / "log.csv").write_text("step,loss\n1,0.5\n")
+    with pytest.raises(TrainError, match="not a training log: header \\['step', 'loss'\\]"):
+        read_log(tmp_path)
+    cells = text[2].split(",")
+    cells[3] = "oops"
+    (tmp_path / "log.csv").write_text("\n".join([text[0], text[1], ",".join(cells)]) + "\n")
+    with pytest.raises(TrainError, match="line 3: rmse = 'oops' is not a number"):
+        read_log(tmp_path)
+
+
+def test_resume_refuses_windows_other_than_the_checkpoints(cfg, tmp_path):
+    part = tmp_path / "part"
+    ds = D.build_dataset(cfg)
+    train(cfg, part, dataset=ds, stop_after_steps=1, progress=False)
+    other = D.build_dataset(cfg.with_section("data", seed=cfg.data_seed + 1))
+    with pytest.raises(TrainError, match="not the ones this run was trained on"):
+        train(cfg, part, resume=True, dataset=other, progress=False)
+    assert not (part / "metrics.json").exists()
+    r = train(cfg, part, resume=True, dataset=ds, progress=False)  # its own windows: continues
+    assert r.steps == 4 and (part / "metrics.json").exists()
