@@ -213,6 +213,7 @@ class CurvePlan:
     """Every run of a curve, built and validated before anything trains.
 
     Attributes:
+        out: the curve's folder (runs under ``out/runs/``).
         base: the resolved config with the data seed pinned (``[data] seed``).
         scale: the config's data scale before it was resolved.
         full_windows: training windows of the data set the runs take subsets of.

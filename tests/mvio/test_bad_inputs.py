@@ -292,6 +292,7 @@ def lock_held_by_other_process(folder: Path):
 LOCKED_JOBS = {
     "train": ["train", "--config", "tiny", "--out", "{o}", "--no-progress"],
     "ablate": ["ablate", "--config", "tiny", "--out", "{o}", "--no-progress"],
+    "curve": ["curve", "--config", "tiny", "--out", "{o}", "--windows", "8", "--no-progress"],
     "evaluate": ["evaluate", "--run", "analytical", "--out", "{o}", "--no-progress"],
     "odometry": ["odometry", "--run", "analytical", "--log", "{o}/no.npz", "--out", "{o}"],
     "calibrate": ["calibrate", "--out", "{o}", "--scale", "tiny", "--quiet"],
