@@ -390,27 +390,27 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
 
 def _training_curve(out: Path) -> None:
     """PNG of the learned run's loss and speed RMSE against step (from its log.csv)."""
-    log = _learned_run(out) / "log.csv"
-    if not log.exists():
-        return
-    import csv
+    from codesign.train import read_log
 
+    run = _learned_run(out)
+    if not (run / "log.csv").exists():
+        return
+    log = read_log(run)
+    if not len(log):
+        return
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(csv.DictReader(open(log)))
-    if not rows:
-        return
-    keys = rows[0].keys()
-    step = [float(r["step"]) for r in rows]
+    step = log.columns["step"]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    for k in keys:
+    for k, col in log.columns.items():
         if "loss" in k:
-            ax[0].plot(step, [float(r[k]) if r[k] else np.nan for r in rows], label=k)
+            ax[0].plot(step, col, label=k)
         if "rmse" in k:
-            ax[1].plot(step, [float(r[k]) if r[k] else np.nan for r in rows], label=k)
+            keep = ~np.isnan(col)  # validation rows only once per epoch
+            ax[1].plot(step[keep], col[keep], label=k)
     ax[0].set_xlabel("step")
     ax[0].set_ylabel("loss")
     ax[1].set_xlabel("step")
