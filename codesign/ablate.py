@@ -22,9 +22,11 @@ trajectories, textures, mosaic seeds) are the same in every cell; only their hei
 Seeds: ``seeds=(0, 1, 2)`` trains every variant once per seed on the same windows (the data
 seed is the config's ``Config.data_seed``; a training seed changes the initialisation, batch
 order, reversal flags, dropout and electronics noise). The tables give mean +- sample std over
-seeds, and for Learned vs Fixed Gabor and TCN vs analytical decoder the paired RMSE
-difference with two 95 % intervals (:mod:`codesign.stats`): over seeds (paired t, n - 1 dof)
-and over the held-out test windows (paired bootstrap, the same windows for both variants).
+seeds, and for Learned vs Fixed Gabor, TCN vs analytical decoder and streaming decoder vs
+TCN the paired RMSE difference with two 95 % intervals (:mod:`codesign.stats`): over seeds
+(paired t, n - 1 dof) and over the held-out test windows (paired bootstrap, the same windows
+for both variants). The streaming decoder also gets its RMSE ratio to the TCN with the same
+two intervals and a verdict against issue 16's target (within 10 %: :data:`RATIOS`).
 
 Data reuse: the mask-independent simulation of the windows is prepared once per height
 range and shared by every variant and seed of that layout (all Gabor variants share one;
@@ -40,6 +42,13 @@ complete cells, continues a partly trained one from its ``checkpoint.pt`` (``tra
 resume=True)``) and computes the rest. The Table II row at the base height range has the same
 config as Table I's Learned Gabor, hence the same folder: it is trained once.
 
+Jobs: ``jobs=N`` computes the incomplete cells first in N spawned worker processes of one
+torch thread each (:func:`compute_cells_in_jobs`): each claims a cell with a non-blocking
+``flock`` on the cell folder's ``.lock`` (the lock ``train`` takes), skips cells another job
+holds or that are complete, and prepares only the data of the cells it computes. The parent
+holds the output folder's lock meanwhile, and assembles the tables from the complete cells
+afterwards exactly as ``jobs=1`` does; the cells are the same files either way.
+
 Outputs: ``DIR/ablation.md``, ``DIR/height.md`` (the paper's layout, RMSE and MAE in m/s,
 with the config, scale, seeds and machine), ``DIR/results.json`` (every per-seed value and
 per-window test error of Table I: the tables can be rebuilt from it), ``DIR/config.toml``.
@@ -47,22 +56,46 @@ per-window test error of Table I: the tables can be rebuilt from it), ``DIR/conf
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
 import time
-from dataclasses import asdict
+import traceback
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from optics.io import atomic_write_text, derive_seed, locks_output_dir
+from optics.io import (
+    OutputInUseError,
+    atomic_write_text,
+    derive_seed,
+    lock_output_dir,
+    locks_output_dir,
+)
 from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
 from .analytic import AnalyticalDecoder
 from .config import Config, loads_config
-from .stats import MeanStd, mean_std, paired_bootstrap_rmse_ci, paired_t_ci
+from .stats import (
+    UNRESOLVED,
+    WITHIN,
+    WORSE,
+    MeanStd,
+    mean_std,
+    paired_bootstrap_rmse_ci,
+    paired_bootstrap_rmse_ratio_ci,
+    paired_t_ci,
+    ratio_verdict,
+    t_ci,
+)
 from .train import (
     SplitData,
     error_stats,
@@ -115,23 +148,24 @@ def _band_mask(kind: str, cfg: Config) -> Mask:
 
 
 class _Prepared:
-    """Prepared views per (band layout, height range, split), built on first use."""
+    """Data sets and prepared views per (band layout, height range, split), each built on
+    first use (a process that only reads complete cells builds nothing but the split)."""
 
-    def __init__(self, cfg: Config, progress: bool):
+    def __init__(self, cfg: Config):
         self.cfg = cfg
-        self.progress = progress
         self.cache: dict = {}
         self.datasets: dict = {}
-        self.trajs = D.load_trajectories(cfg)
-        self.textures = D.load_textures(cfg)
+        self._inputs: tuple | None = None
 
     def dataset(self, train_range: float, test_range: float) -> D.Dataset:
         key = (train_range, test_range)
         if key not in self.datasets:
+            if self._inputs is None:
+                self._inputs = (D.load_trajectories(self.cfg), D.load_textures(self.cfg))
             self.datasets[key] = D.build_dataset(
                 self.cfg,
-                trajs=self.trajs,
-                textures=self.textures,
+                trajs=self._inputs[0],
+                textures=self._inputs[1],
                 height_range=train_range,
                 test_height_range=test_range,
             )
@@ -153,9 +187,30 @@ class _Prepared:
             "test": self.get(layout, "test", te, ds.windows["test"]),
         }
 
-    def drop_layout(self, layout: str) -> None:
-        for k in [k for k in self.cache if k[0] == layout]:
-            del self.cache[k]
+    def test_sets(self, height_ranges) -> dict:
+        """Table II's test windows and views at each range (the training range is the
+        config's: only the test windows' heights change)."""
+        tr = self.cfg.data.height_range_frac
+        self.retain("gabor")
+        out = {}
+        for q in height_ranges:
+            w = self.dataset(tr, q).windows["test"]
+            out[q] = (w, self.get("gabor", "test", q, w))
+        return out
+
+    def retain(self, layout: str, train_range: float | None = None) -> None:
+        """Before preparing views of ``layout`` (at ``train_range``, where given): drop the
+        views no later cell needs (cells come in :func:`study_cells` order): Freeform's once
+        a Gabor cell needs data, and the training / validation views of the other height
+        ranges. Test views stay (Table II tests on every range)."""
+        for k in list(self.cache):
+            lay, split, rng = k
+            other_layout = lay != layout and lay == "freeform"
+            other_range = (
+                train_range is not None and lay == layout and split != "test" and rng != train_range
+            )
+            if other_layout or other_range:
+                del self.cache[k]
 
 
 # --------------------------------------------------------------------------------- cells
@@ -267,16 +322,23 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
     return cell
 
 
-def _height_cell(vcfg: Config, out: Path, ds_r, prep_fn, test_sets: dict, progress: bool) -> dict:
-    """One Table II row for one seed: trained at its range, tested on every range."""
+def _range_names(height_ranges) -> list[str]:
+    return [f"{q:g}" for q in height_ranges]
+
+
+def _height_cell(
+    vcfg: Config, out: Path, ds_r, prep_fn, test_sets_fn, ranges: list[str], progress: bool
+) -> dict:
+    """One Table II row for one seed: trained at its range, tested on every range
+    (``test_sets_fn()``: {range: (windows, prepared views)}, in the order of ``ranges``)."""
     d = cell_dir(out, "learned_gabor", vcfg)
     h = cell_hash(vcfg)
-    ranges = [f"{q:g}" for q in test_sets]
     cell = _read_cell(d / "height_cell.json", h)
     if cell is not None and cell["ranges"] == ranges:
         return cell
     wall = _trained_run(vcfg, d, ds_r, prep_fn, progress)
     model = load_trained_model(d)
+    test_sets = test_sets_fn()
     row = {f"{q:g}": _eval_model(model, w, pq, vcfg) for q, (w, pq) in test_sets.items()}
     cell = {
         "variant": "learned_gabor",
@@ -291,11 +353,304 @@ def _height_cell(vcfg: Config, out: Path, ds_r, prep_fn, test_sets: dict, progre
     return cell
 
 
+# ------------------------------------------------------------------------- the cell list
+@dataclass(frozen=True)
+class Cell:
+    """One cell of a study: a (variant, seed) of Table I or a (train height range, seed) of
+    Table II, with its resolved config (:func:`seeded_config`).
+
+    Attributes:
+        table: ``"ablation"`` (Table I) or ``"height"`` (Table II).
+        key: the variant (Table II: ``"learned_gabor"``).
+        seed: the training seed.
+        height_range: Table II's training (and own test) height range, a fraction of h_nom
+            in [0, 1); None for Table I (the config's ranges).
+        vcfg: the cell's config; its :func:`cell_hash` names the folder.
+    """
+
+    table: str
+    key: str
+    seed: int
+    height_range: float | None
+    vcfg: Config
+
+    def folder(self, out: Path) -> Path:
+        return cell_dir(out, self.key, self.vcfg)
+
+    @property
+    def layout(self) -> str:
+        return "freeform" if VARIANTS[self.key]["kind"] == "freeform" else "gabor"
+
+    def describe(self) -> str:
+        if self.table == "ablation":
+            return f"{VARIANTS[self.key]['label']}, seed {self.seed}"
+        return f"Table II, train height range {self.height_range:g}, seed {self.seed}"
+
+
+def study_cells(
+    cfg: Config,
+    tables: tuple[str, ...],
+    variants: tuple[str, ...],
+    height_ranges: tuple[float, ...],
+    seeds: tuple[int, ...],
+) -> list[Cell]:
+    """Every cell of an ablation of the resolved ``cfg``, in the order they are computed:
+    Table I's variants (Freeform last: its own band layout), each for every seed, then
+    Table II's ranges, each for every seed."""
+    cells = []
+    if "ablation" in tables:
+        for key in sorted(variants, key=lambda v: VARIANTS[v]["kind"] == "freeform"):
+            cells += [Cell("ablation", key, s, None, seeded_config(cfg, key, s)) for s in seeds]
+    if "height" in tables:
+        for r in height_ranges:
+            cells += [
+                Cell("height", "learned_gabor", s, r, seeded_config(cfg, "learned_gabor", s, r))
+                for s in seeds
+            ]
+    return cells
+
+
+def read_complete_cell(cell: Cell, out: Path, height_ranges) -> dict | None:
+    """The cell's result file (``cell.json`` / ``height_cell.json``) when complete, else
+    None; a file of another config is an :class:`AblationError`."""
+    d, h = cell.folder(out), cell_hash(cell.vcfg)
+    if cell.table == "ablation":
+        return _read_cell(d / "cell.json", h)
+    c = _read_cell(d / "height_cell.json", h)
+    return c if c is not None and c["ranges"] == _range_names(height_ranges) else None
+
+
+def _compute_claimed(cell: Cell, out: Path, P: _Prepared, height_ranges, progress: bool) -> dict:
+    """Compute (or finish) one cell; the caller holds the cell folder's lock."""
+    cfg = P.cfg
+    base = (cfg.data.height_range_frac, cfg.data.test_height_range_frac)
+    if cell.table == "ablation":
+        ds = P.dataset(*base)
+
+        def prep_fn():
+            P.retain(cell.layout, base[0])
+            return P.for_dataset(cell.layout, ds, base)
+
+        return _ablation_cell(cell.key, cell.vcfg, out, ds, prep_fn, progress)
+    r = cell.height_range
+    ds_r = P.dataset(r, r)
+
+    def prep_fn():
+        P.retain("gabor", r)
+        return P.for_dataset("gabor", ds_r, (r, r))
+
+    return _height_cell(
+        cell.vcfg,
+        out,
+        ds_r,
+        prep_fn,
+        lambda: P.test_sets(height_ranges),
+        _range_names(height_ranges),
+        progress,
+    )
+
+
+def _cell_result(cell: Cell, out: Path, P: _Prepared, height_ranges, progress: bool) -> dict:
+    """A complete cell's result, computed here (under the cell folder's lock) if needed."""
+    done = read_complete_cell(cell, out, height_ranges)
+    if done is not None:
+        return done
+    with lock_output_dir(cell.folder(out)):
+        return _compute_claimed(cell, out, P, height_ranges, progress)
+
+
+# ------------------------------------------------------------------------------ --jobs N
+class JobError(RuntimeError):
+    """A worker of ``ablate(..., jobs=N)`` failed or died; the message names its cell."""
+
+
+_OUR_PACKAGES = ("codesign", "optics")
+_STOP_GRACE_S = 120.0  # a SIGTERMed job writes its checkpoint, then exits
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _job_main(index, cfg, out, cells, height_ranges, stop, msgs, parent_pid) -> None:
+    """A worker process: compute the cells no other job holds, one intra-op thread, no
+    progress bars (two would overwrite each other)."""
+    # Ctrl-C reaches the whole process group: only the parent reacts, and stops the jobs
+    # with one SIGTERM each (a second signal could interrupt a checkpoint being written).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _interrupt)
+    os.environ["OMP_NUM_THREADS"] = "1"  # configure_threads(0) in train: 1, no probe
+    torch.set_num_threads(1)
+    sys.stdout.reconfigure(line_buffering=True)  # whole lines from both jobs
+    out = Path(out)
+    P = _Prepared(cfg)
+    current: list[Cell] = []
+
+    def send(kind: str, text: str = "") -> None:
+        c = current[0] if current else None
+        msgs.put((kind, index, str(c.folder(out)) if c else "", c.describe() if c else "", text))
+
+    try:
+        while not stop.is_set() and os.getppid() == parent_pid:
+            pending = False
+            for cell in cells:
+                if stop.is_set():
+                    return
+                if read_complete_cell(cell, out, height_ranges) is not None:
+                    continue
+                pending = True
+                with contextlib.ExitStack() as claim:
+                    try:
+                        claim.enter_context(lock_output_dir(cell.folder(out)))
+                    except OutputInUseError:
+                        continue  # another job computes it
+                    if read_complete_cell(cell, out, height_ranges) is not None:
+                        continue  # finished by another job between the check and the claim
+                    current[:] = [cell]
+                    send("start")
+                    print(f"[job {index}] {cell.describe()}: computing {cell.folder(out).name}")
+                    t0 = time.time()
+                    try:
+                        _compute_claimed(cell, out, P, height_ranges, progress=False)
+                    except BaseException:
+                        stop.set()  # before the claim is released: no other job retries it
+                        raise
+                    print(f"[job {index}] {cell.describe()}: done in {time.time() - t0:.0f} s")
+                    send("done")
+                    current.clear()
+                    break  # rescan from the first cell: a shared folder may be free now
+            else:
+                if not pending:
+                    return
+                time.sleep(1.0)  # every remaining cell is held by another job
+    except KeyboardInterrupt:
+        send("interrupted")
+        sys.exit(130)
+    except BaseException as e:
+        ours = type(e).__module__.split(".")[0] in _OUR_PACKAGES or isinstance(e, OSError)
+        text = f"{type(e).__name__}: {e}"
+        if not ours:  # a bug: keep its traceback
+            text += "\n" + traceback.format_exc()
+        send("error", text)
+        sys.exit(1)
+
+
+def _stop_jobs(procs, msgs) -> None:
+    """SIGTERM each live job once (it checkpoints a training in progress and exits)."""
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.time() + _STOP_GRACE_S
+    while any(p.is_alive() for p in procs) and time.time() < deadline:
+        with contextlib.suppress(queue.Empty):  # a job exits only once its messages are read
+            msgs.get(timeout=0.2)
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+        p.join()
+
+
+def _died(i: int, exitcode: int, cell: tuple[str, str] | None) -> str:
+    where = f"while computing cell {cell[0]} ({cell[1]})" if cell else "outside any cell"
+    return f"ablate job {i} died (exit code {exitcode}, e.g. killed for memory) {where}"
+
+
+def compute_cells_in_jobs(
+    cfg: Config, out: Path, cells: list[Cell], height_ranges, jobs: int
+) -> None:
+    """Compute the incomplete ``cells`` in ``jobs`` spawned worker processes (torch is not
+    fork-safe), one intra-op thread each.
+
+    Every job walks the cells in order and claims the first incomplete one nobody holds
+    with the cell folder's non-blocking ``flock`` (:func:`optics.io.lock_output_dir`, the
+    lock ``train`` takes too), so no cell is computed twice and a partly trained cell
+    resumes from its checkpoint; each job prepares only the data of the cells it computes.
+    A job that fails stops the others (SIGTERM: a training writes its checkpoint) and
+    raises :class:`JobError` naming the cell; so does Ctrl-C (KeyboardInterrupt). The
+    caller holds the output folder's lock.
+    """
+    todo = [c for c in cells if read_complete_cell(c, out, height_ranges) is None]
+    if not todo:
+        return
+    n = min(jobs, len(todo))
+    print(f"ablate: {len(todo)} of {len(cells)} cells to compute in {n} jobs, 1 thread each")
+    ctx = mp.get_context("spawn")
+    stop, msgs = ctx.Event(), ctx.Queue()
+    args = (cfg, str(out), todo, tuple(height_ranges), stop, msgs, os.getpid())
+    procs = [
+        ctx.Process(target=_job_main, args=(i, *args), name=f"ablate-job-{i}")
+        for i in range(1, n + 1)
+    ]
+    current: dict[int, tuple[str, str]] = {}
+    failure: str | None = None
+
+    def handle(msg) -> None:
+        nonlocal failure
+        kind, i, folder, what, text = msg
+        if kind == "start":
+            current[i] = (folder, what)
+        elif kind == "done":
+            current.pop(i, None)
+        elif failure is None:
+            word = "failed" if kind == "error" else "was interrupted"
+            where = f"on cell {folder} ({what})" if folder else "before claiming a cell"
+            failure = f"ablate job {i} {word} {where}" + (f": {text}" if text else "")
+
+    try:
+        for p in procs:
+            p.start()
+        while failure is None:
+            try:
+                handle(msgs.get(timeout=0.5))
+                continue
+            except queue.Empty:
+                pass
+            if not any(p.is_alive() for p in procs):
+                break
+            for i, p in enumerate(procs, 1):
+                if p.exitcode not in (None, 0) and failure is None:
+                    failure = _died(i, p.exitcode, current.get(i))
+        while True:  # messages sent just before a job exited
+            try:
+                handle(msgs.get(timeout=0.1))
+            except queue.Empty:
+                break
+        if failure is None:
+            for i, p in enumerate(procs, 1):
+                p.join()
+                if p.exitcode != 0:
+                    failure = _died(i, p.exitcode, current.get(i))
+                    break
+    except KeyboardInterrupt:
+        stop.set()
+        _stop_jobs(procs, msgs)
+        raise
+    if failure is not None:
+        stop.set()
+        _stop_jobs(procs, msgs)
+        raise JobError(
+            failure + "\nComplete cells are kept and partly trained ones resume from their "
+            "checkpoint: fix the cause and rerun the same command."
+        )
+    left = [c for c in todo if read_complete_cell(c, out, height_ranges) is None]
+    if left:
+        raise JobError(
+            "the jobs ended but these cells are incomplete: "
+            + ", ".join(str(c.folder(out)) for c in left)
+        )
+
+
 # ----------------------------------------------------------------------------- summaries
 COMPARISONS = (
     ("learned_gabor", "fixed_gabor", "Learned − Fixed Gabor (both TCN)"),
     ("fixed_gabor", "analytic", "TCN − analytical decoder (both Fixed Gabor masks)"),
     ("learned_gabor", "analytic", "Learned Gabor TCN − analytical decoder"),
+    ("streaming", "learned_gabor", "Streaming − TCN decoder (both learned Gabor masks)"),
+)
+# (A, B, label, limit): RMSE(A) / RMSE(B) against a target; issue 16: the streaming decoder
+# within 10 % of the TCN
+RATIOS = (
+    ("streaming", "learned_gabor", "Streaming / TCN decoder (both learned Gabor masks)", 1.10),
 )
 N_BOOT = 4000
 
@@ -320,6 +675,37 @@ def compare(res_ablation: dict, a: str, b: str) -> dict:
     return out
 
 
+def _ratio_interval(iv) -> dict:
+    d = iv.to_dict()
+    del d["significant"]  # "excludes zero": meaningless for a ratio
+    return d
+
+
+def compare_ratio(res_ablation: dict, a: str, b: str, limit: float) -> dict:
+    """RMSE ratio a / b: the mean over seeds of the per-seed ratios, with a t interval over
+    seeds (needs >= 2) and a paired bootstrap over the test windows, and the
+    :func:`codesign.stats.ratio_verdict` of both against ``limit``."""
+    sa, sb = res_ablation[a]["seeds"], res_ablation[b]["seeds"]
+    seeds = [s for s in sa if s in sb]
+    ratios = [sa[s]["test"]["rmse_m_s"] / sb[s]["test"]["rmse_m_s"] for s in seeds]
+    seeds_ci = _ratio_interval(t_ci(ratios)) if len(seeds) >= 2 else None
+    ea = np.array([sa[s]["test_err_m_s"] for s in seeds])
+    eb = np.array([sb[s]["test_err_m_s"] for s in seeds])
+    windows_ci = _ratio_interval(paired_bootstrap_rmse_ratio_ci(ea, eb, n_boot=N_BOOT, seed=0))
+    intervals = [None if seeds_ci is None else (seeds_ci["lo"], seeds_ci["hi"])]
+    intervals.append((windows_ci["lo"], windows_ci["hi"]))
+    return {
+        "a": a,
+        "b": b,
+        "seeds": [int(s) for s in seeds],
+        "per_seed_ratio": ratios,
+        "limit": limit,
+        "seeds_ci": seeds_ci,
+        "windows_ci": windows_ci,
+        "verdict": ratio_verdict(intervals, limit),
+    }
+
+
 def _parse_seeds(seeds, cfg: Config) -> tuple[int, ...]:
     seeds = (cfg.seed,) if seeds is None else tuple(int(s) for s in seeds)
     if not seeds:
@@ -339,12 +725,18 @@ def ablate(
     height_ranges: tuple[float, ...] = HEIGHT_RANGES,
     seeds: tuple[int, ...] | None = None,
     progress: bool = True,
+    jobs: int = 1,
 ) -> dict:
     """Train and test every variant once per seed; write the tables. Returns the results.
 
     Args:
         seeds: training seeds (default: the config's seed). Every seed trains on the same
             windows (the data seed is ``cfg.data_seed``).
+        jobs: worker processes, >= 1. 1: the cells are computed here, one after another,
+            with the config's threads. N > 1: the incomplete cells are computed first by N
+            spawned processes of one intra-op thread each (:func:`compute_cells_in_jobs`;
+            needs ``[train] threads`` 0 or 1), then the tables are assembled here from the
+            complete cells. Cells and their folders are the same either way.
     """
     for t in tables:
         if t not in TABLES:
@@ -354,13 +746,23 @@ def ablate(
         if v not in VARIANTS:
             raise ValueError(f"unknown ablation variant {v!r}; choose from {list(VARIANTS)}")
     seeds = _parse_seeds(seeds, cfg)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    if jobs > 1 and cfg.train.threads > 1:
+        raise ValueError(
+            f"jobs = {jobs} runs one thread per job, but the config sets [train] threads = "
+            f"{cfg.train.threads}; use threads = 0 (automatic) or 1 with jobs > 1"
+        )
     t_start = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scale = cfg.scale
     cfg = cfg.resolved()
     cfg.save(out / "config.toml")
-    P = _Prepared(cfg, progress)
+    cells = study_cells(cfg, tables, variants, height_ranges, seeds)
+    if jobs > 1:
+        compute_cells_in_jobs(cfg, out, cells, height_ranges, jobs)
+    P = _Prepared(cfg)
     base_ranges = (cfg.data.height_range_frac, cfg.data.test_height_range_frac)
     results: dict = {
         "config": cfg.name,
@@ -368,7 +770,9 @@ def ablate(
         "scale": scale,
         "seeds": list(seeds),
         "data_seed": cfg.data_seed,
-        "machine": machine_description(torch.device("cpu")),
+        "machine": machine_description(torch.device("cpu"))
+        + (f"; cells computed by {jobs} jobs of 1 thread each" if jobs > 1 else ""),
+        "jobs": jobs,
         "windows": {
             "train": cfg.data.n_train_windows,
             "val": cfg.data.n_val_windows,
@@ -377,62 +781,51 @@ def ablate(
         "epochs": cfg.train.epochs,
         "ablation": {},
         "comparisons": [],
+        "ratios": [],
         "height": {},
     }
 
+    def result(cell: Cell) -> dict:
+        return _cell_result(cell, out, P, height_ranges, progress)
+
     if "ablation" in tables:
-        ds = P.dataset(*base_ranges)
-        atomic_write_text(out / "split.json", ds.split_json())
-        order = sorted(variants, key=lambda v: VARIANTS[v]["kind"] == "freeform")
-        for key in order:
-            layout = "freeform" if VARIANTS[key]["kind"] == "freeform" else "gabor"
-
-            def prep_fn(layout=layout):
-                return P.for_dataset(layout, ds, base_ranges)
-
+        atomic_write_text(out / "split.json", P.dataset(*base_ranges).split_json())
+        t1 = [c for c in cells if c.table == "ablation"]
+        for key in dict.fromkeys(c.key for c in t1):
             per_seed = {}
-            for s in seeds:
-                vcfg = seeded_config(cfg, key, s)
-                c = _ablation_cell(key, vcfg, out, ds, prep_fn, progress)
-                per_seed[str(s)] = c
-                print(
-                    f"{VARIANTS[key]['label']}, seed {s}: test RMSE {c['test']['rmse_m_s']:.4f} m/s"
-                )
+            for cell in (c for c in t1 if c.key == key):
+                per_seed[str(cell.seed)] = c = result(cell)
+                print(f"{cell.describe()}: test RMSE {c['test']['rmse_m_s']:.4f} m/s")
             results["ablation"][key] = {
                 "label": VARIANTS[key]["label"],
                 "seeds": per_seed,
                 "rmse_m_s": _summary(per_seed, "rmse_m_s"),
                 "mae_m_s": _summary(per_seed, "mae_m_s"),
             }
-            if layout == "freeform":
-                P.drop_layout("freeform")
+            done = results["ablation"]
             results["comparisons"] = [
-                compare(results["ablation"], a, b)
-                for a, b, _ in COMPARISONS
-                if a in results["ablation"] and b in results["ablation"]
+                compare(done, a, b) for a, b, _ in COMPARISONS if a in done and b in done
+            ]
+            results["ratios"] = [
+                compare_ratio(done, a, b, limit)
+                for a, b, _, limit in RATIOS
+                if a in done and b in done
             ]
             _write(out, results)
 
     if "height" in tables:
-        test_sets = {}
-        for q in height_ranges:
-            dsq = P.dataset(base_ranges[0], q)
-            test_sets[q] = (dsq.windows["test"], P.get("gabor", "test", q, dsq.windows["test"]))
+        t2 = [c for c in cells if c.table == "height"]
         rows: dict = {}
         for r in height_ranges:
-            ds_r = P.dataset(r, r)
-
-            def prep_fn(ds_r=ds_r, r=r):
-                return P.for_dataset("gabor", ds_r, (r, r))
-
-            per_seed = {}
-            for s in seeds:
-                vcfg = seeded_config(cfg, "learned_gabor", s, r)
-                per_seed[str(s)] = _height_cell(vcfg, out, ds_r, prep_fn, test_sets, progress)
+            per_seed = {str(c.seed): result(c) for c in t2 if c.height_range == r}
             rows[f"{r:g}"] = {
                 "seeds": per_seed,
-                "rmse_m_s": {f"{q:g}": _summary(per_seed, "rmse_m_s", f"{q:g}") for q in test_sets},
-                "mae_m_s": {f"{q:g}": _summary(per_seed, "mae_m_s", f"{q:g}") for q in test_sets},
+                "rmse_m_s": {
+                    q: _summary(per_seed, "rmse_m_s", q) for q in _range_names(height_ranges)
+                },
+                "mae_m_s": {
+                    q: _summary(per_seed, "mae_m_s", q) for q in _range_names(height_ranges)
+                },
             }
             results["height"] = {"ranges": list(height_ranges), "rows": rows}
             _write(out, results)
@@ -550,6 +943,52 @@ def comparisons_markdown(res: dict) -> list[str]:
     return lines
 
 
+def verdict_text(verdict: str, limit: float) -> str:
+    pct = f"{(limit - 1) * 100:.3g} %"
+    return {
+        WITHIN: f"within {pct}",
+        WORSE: f"more than {pct} worse",
+        UNRESOLVED: "not resolved at this many seeds",
+    }[verdict]
+
+
+def _ratio_ci_cell(ci: dict | None) -> str:
+    return "n/a (one seed)" if ci is None else f"[{ci['lo']:.3f}, {ci['hi']:.3f}]"
+
+
+def ratios_markdown(res: dict) -> list[str]:
+    ratios = res.get("ratios") or []
+    if not ratios:
+        return []
+    labels = {(a, b): t for a, b, t, _ in RATIOS}
+    lines = [
+        "",
+        "| RMSE ratio A / B | ratio | 95 % CI over seeds | 95 % CI over test windows |",
+        "|---|---|---|---|",
+    ]
+    for r in ratios:
+        lines.append(
+            f"| {labels[(r['a'], r['b'])]} | {r['windows_ci']['estimate']:.3f} | "
+            f"{_ratio_ci_cell(r['seeds_ci'])} | {_ratio_ci_cell(r['windows_ci'])} |"
+        )
+    lines += [
+        "",
+        "Ratio: the mean over seeds of the per-seed RMSE(A) / RMSE(B). Over seeds: t interval "
+        "of the per-seed ratios, n − 1 degrees of freedom. Over test windows: percentile "
+        f"paired bootstrap ({N_BOOT} resamples, fixed seed 0) of that mean, resampling the "
+        "same held-out windows for both variants and every seed. Verdict against the limit "
+        "L: within only when both upper bounds are <= L, worse only when both lower bounds "
+        "exceed L (one seed: not resolved).",
+        "",
+    ]
+    for r in ratios:
+        lines.append(
+            f"- {labels[(r['a'], r['b'])]}, target ratio <= {r['limit']:.2f}: "
+            f"{verdict_text(r['verdict'], r['limit'])}."
+        )
+    return lines
+
+
 def ablation_markdown(res: dict) -> str:
     lines = _header(res, "Ablation on mask designs and system components")
     lines += ["| Configuration | RMSE (m/s) | MAE (m/s) | train time (s) |", "|---|---|---|---|"]
@@ -573,6 +1012,7 @@ def ablation_markdown(res: dict) -> str:
     lines.append("")
     lines.append("Train time: mean seconds per seed.")
     lines += comparisons_markdown(res)
+    lines += ratios_markdown(res)
     learned = res["ablation"].get("learned_gabor")
     if learned:
         lines += ["", "Learned Gabor masks:"]

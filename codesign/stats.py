@@ -13,6 +13,10 @@ Two sources of spread, two intervals (both 95 % by default, both for a differenc
   its first-order closed form (delta method), used to check it.
 
 A difference is called significant only when its interval excludes zero.
+
+A ratio A / B of RMSEs (the streaming decoder against the TCN) gets the same two intervals:
+:func:`t_ci` of the per-seed ratios and :func:`paired_bootstrap_rmse_ratio_ci` over the
+windows; :func:`ratio_verdict` says whether it is within a limit (e.g. 1.10) by both.
 """
 
 from __future__ import annotations
@@ -110,6 +114,13 @@ def paired_t_ci(a, b, level: float = 0.95) -> Interval:
     return Interval(m, m - half, m + half, level, n, f"paired t over {n} seeds ({n - 1} dof)")
 
 
+def t_ci(values, level: float = 0.95) -> Interval:
+    """Student-t interval of the mean of n >= 2 values (e.g. per-seed RMSE ratios)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    d = paired_t_ci(v, np.zeros_like(v), level)
+    return Interval(d.estimate, d.lo, d.hi, level, d.n, f"t over {d.n} seeds ({d.n - 1} dof)")
+
+
 def _errors_2d(e) -> np.ndarray:
     e = np.asarray(e, dtype=np.float64)
     if e.ndim == 1:
@@ -191,3 +202,75 @@ def paired_delta_rmse_ci(err_a, err_b, level: float = 0.95) -> Interval:
     half = float(norm.ppf(0.5 + level / 2)) * float(np.std(u, ddof=1)) / math.sqrt(n)
     est = rmse_difference(a, b)
     return Interval(est, est - half, est + half, level, n, f"delta method over {n} test windows")
+
+
+def rmse_ratio(err_a, err_b) -> float:
+    """Mean over seeds (rows) of RMSE(A) / RMSE(B) over the windows (columns)."""
+    a, b = _paired_errors(err_a, err_b)
+    rb = np.sqrt(np.mean(b**2, 1))
+    if np.any(rb == 0):
+        raise ValueError("an RMSE ratio needs a non-zero RMSE of B in every seed")
+    return float(np.mean(np.sqrt(np.mean(a**2, 1)) / rb))
+
+
+def paired_bootstrap_rmse_ratio_ci(
+    err_a, err_b, level: float = 0.95, n_boot: int = 4000, seed: int = 0
+) -> Interval:
+    """Percentile bootstrap interval of :func:`rmse_ratio` over test windows.
+
+    The same resampled window indices for A and B and for every seed (as
+    :func:`paired_bootstrap_rmse_ci`); the statistic is the mean over seeds of the per-seed
+    ratio RMSE(A) / RMSE(B). ``significant`` of the result refers to zero, meaningless for
+    a ratio: compare the bounds with the ratio of interest (:func:`ratio_verdict`).
+    """
+    _check_level(level)
+    if n_boot < 100:
+        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
+    est = rmse_ratio(err_a, err_b)
+    a, b = _paired_errors(err_a, err_b)
+    n = a.shape[1]
+    sa, sb = a**2, b**2
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for i0 in range(0, n_boot, 256):
+        idx = rng.integers(0, n, size=(min(256, n_boot - i0), n))
+        rb = np.sqrt(sb[:, idx].mean(-1))  # (seeds, chunk); a resample of zeros only: inf
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stats[i0 : i0 + idx.shape[0]] = (np.sqrt(sa[:, idx].mean(-1)) / rb).mean(0)
+    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
+    k = a.shape[0]
+    return Interval(
+        est,
+        float(lo),
+        float(hi),
+        level,
+        n,
+        f"paired bootstrap over {n} test windows ({n_boot} resamples"
+        + (f", mean of {k} seeds' ratios)" if k > 1 else ")"),
+    )
+
+
+WITHIN = "within"
+WORSE = "worse"
+UNRESOLVED = "unresolved"
+
+
+def ratio_verdict(intervals, limit: float = 1.10) -> str:
+    """Whether a ratio A / B (an error ratio: lower is better) is within ``limit``.
+
+    ``intervals``: the ratio's confidence intervals as (lo, hi) pairs, None for one that
+    could not be computed (a t interval from one seed). :data:`WITHIN` only when every
+    interval exists and its upper bound is <= ``limit``; :data:`WORSE` only when every
+    interval exists and its lower bound is > ``limit``; else :data:`UNRESOLVED`.
+    """
+    intervals = list(intervals)
+    if not intervals or any(iv is None for iv in intervals):
+        return UNRESOLVED
+    for lo, hi in intervals:
+        if not lo <= hi:
+            raise ValueError(f"an interval needs lo <= hi, got ({lo}, {hi})")
+    if all(hi <= limit for _, hi in intervals):
+        return WITHIN
+    if all(lo > limit for lo, _ in intervals):
+        return WORSE
+    return UNRESOLVED

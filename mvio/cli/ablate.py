@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from optics.cliargs import positive_int
+
 from .train import _common, _load
 
 
@@ -28,6 +30,7 @@ def _ablate(args) -> int:
         height_ranges=HEIGHT_RANGES,
         seeds=seeds,
         progress=not args.no_progress,
+        jobs=args.jobs,
     )
     if res.get("ablation"):
         print(ablation_markdown(res))
@@ -57,5 +60,14 @@ def register(sub) -> None:
         "seed trains on the same data (the data seed is the config's seed or [data] seed). "
         "Re-running the same command reuses finished (variant, seed) cells and resumes a "
         "partly trained one",
+    )
+    a.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=1,
+        help="worker processes (default 1: cells one after another in this process). N > 1: "
+        "N processes of one torch thread each compute independent cells (on 2 cores: "
+        "--jobs 2); same cells and tables, no progress bars. An interrupted run resumes "
+        "with the same command",
     )
     a.set_defaults(func=_ablate)

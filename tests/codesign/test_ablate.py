@@ -1,5 +1,7 @@
 import json
+import os
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,6 +9,7 @@ import pytest
 from codesign.ablate import (
     VARIANTS,
     AblationError,
+    JobError,
     ablate,
     ablation_markdown,
     ablation_run,
@@ -15,7 +18,17 @@ from codesign.ablate import (
     seeded_config,
 )
 from codesign.config import load_config
-from codesign.stats import mean_std, paired_bootstrap_rmse_ci, paired_t_ci
+from codesign.stats import (
+    UNRESOLVED,
+    WITHIN,
+    WORSE,
+    mean_std,
+    paired_bootstrap_rmse_ci,
+    paired_bootstrap_rmse_ratio_ci,
+    paired_t_ci,
+    ratio_verdict,
+    t_ci,
+)
 from codesign.train import train
 from optics.masks import MaskParams
 
@@ -94,6 +107,7 @@ def test_paired_intervals_are_computed_from_the_stored_values(result):
         w.hi
     )
     assert ("fixed_gabor", "analytic") in comp
+    assert ("streaming", "learned_gabor") in comp
     md = (out / "ablation.md").read_text()
     assert "95 % CI over seeds" in md and "paired bootstrap" in md and "n − 1 degrees" in md
     # the report is rebuilt from results.json alone
@@ -188,3 +202,108 @@ def test_cli_rejects_malformed_seeds_without_a_traceback(tmp_path, capsys):
     assert rc == 2
     assert "--seeds must be comma-separated integers, got '0,x'" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()
+
+
+def test_streaming_over_tcn_ratio_and_its_verdict_come_from_the_stored_errors(result):
+    out, res = result
+    (r,) = res["ratios"]
+    assert (r["a"], r["b"], r["limit"]) == ("streaming", "learned_gabor", 1.10)
+    a, b = res["ablation"]["streaming"]["seeds"], res["ablation"]["learned_gabor"]["seeds"]
+    ratios = [a[s]["test"]["rmse_m_s"] / b[s]["test"]["rmse_m_s"] for s in a]
+    t = t_ci(ratios)
+    w = paired_bootstrap_rmse_ratio_ci(
+        [a[s]["test_err_m_s"] for s in a], [b[s]["test_err_m_s"] for s in a], n_boot=4000
+    )
+    assert (r["seeds_ci"]["lo"], r["seeds_ci"]["hi"]) == pytest.approx((t.lo, t.hi))
+    assert (r["windows_ci"]["lo"], r["windows_ci"]["hi"]) == pytest.approx((w.lo, w.hi))
+    # one estimate for both intervals: the mean of the per-seed ratios
+    assert r["windows_ci"]["estimate"] == pytest.approx(np.mean(ratios))
+    assert r["seeds_ci"]["estimate"] == pytest.approx(np.mean(ratios))
+    assert r["verdict"] == ratio_verdict([(t.lo, t.hi), (w.lo, w.hi)], 1.10)
+    md = ablation_markdown(res)  # (a later test rewrites the fixture's ablation.md)
+    text = {WITHIN: "within 10 %", WORSE: "more than 10 % worse", UNRESOLVED: "not resolved"}
+    line = next(x for x in md.splitlines() if x.startswith("- Streaming / TCN decoder"))
+    assert text[r["verdict"]] in line
+    assert f"| {np.mean(ratios):.3f} | [{t.lo:.3f}, {t.hi:.3f}] | [{w.lo:.3f}, {w.hi:.3f}] |" in md
+
+
+def _files(root):
+    return {p: p.stat().st_mtime_ns for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_jobs_2_computes_the_cells_of_jobs_1_and_a_rerun_reuses_them(result, tmp_path, monkeypatch):
+    """Two worker processes give the serial run's cells bit for bit (a partly trained cell
+    resumes from its checkpoint), and a second run trains nothing."""
+    out0, res0 = result
+    assert _cfg().train.threads == 1  # as in each job: the same bits
+    out = tmp_path / "jobs"
+    vcfg = seeded_config(_cfg().resolved(), "learned_gabor", 1)
+    train(vcfg, cell_dir(out, "learned_gabor", vcfg), stop_after_steps=1, progress=False)
+    # Table II's h_nom row shares its folders with Table I's Learned Gabor: evaluated once
+    # that is trained, by whichever job is free
+    kw = dict(variants=("learned_gabor", "analytic"), height_ranges=(0.0,), seeds=SEEDS)
+    res = ablate(_cfg(), out, progress=False, jobs=2, **kw)
+    for key in kw["variants"]:
+        for s in ("0", "1"):
+            got, want = res["ablation"][key]["seeds"][s], res0["ablation"][key]["seeds"][s]
+            assert got["run"] == want["run"]
+            assert got["test_err_m_s"] == want["test_err_m_s"]  # exact
+    for s in ("0", "1"):
+        got, want = res["height"]["rows"]["0"]["seeds"][s], res0["height"]["rows"]["0"]["seeds"][s]
+        assert got["run"] == want["run"] and got["test"] == {"0": want["test"]["0"]}
+    # every cell was claimed by a worker process (its pid is in the folder's lock file)
+    pids = {int((out / c["run"] / ".lock").read_text()) for c in _cells(res)}
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2
+    before = _files(out / "runs")
+    again = ablate(_cfg(), out, progress=False, jobs=2, **kw)
+    assert _files(out / "runs") == before  # no cell file written, no checkpoint touched
+    assert again["ablation"] == res["ablation"] and again["height"] == res["height"]
+
+
+def _cells(res):
+    yield from (c for v in res["ablation"].values() for c in v["seeds"].values())
+    yield from (c for row in res["height"]["rows"].values() for c in row["seeds"].values())
+
+
+def test_a_failing_job_stops_the_run_with_an_error_naming_its_cell(result, tmp_path):
+    out0, res0 = result
+    out = tmp_path / "jobs"
+    vcfg = seeded_config(_cfg().resolved(), "learned_gabor", 0)
+    bad = cell_dir(out, "learned_gabor", vcfg)
+    bad.mkdir(parents=True)
+    fixed = out0 / res0["ablation"]["fixed_gabor"]["seeds"]["0"]["run"] / "checkpoint.pt"
+    shutil.copy(fixed, bad / "checkpoint.pt")  # another config's checkpoint in this cell
+    with pytest.raises(JobError, match="written by another config") as e:
+        ablate(
+            _cfg(),
+            out,
+            tables=("ablation",),
+            variants=("learned_gabor",),
+            seeds=(0,),
+            progress=False,
+            jobs=2,
+        )
+    assert str(bad) in str(e.value) and "Learned Gabors (ours), seed 0" in str(e.value)
+    assert not (bad / "cell.json").exists() and "Traceback" not in str(e.value)
+
+
+def test_bad_jobs_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match="jobs must be an integer >= 1, got 0"):
+        ablate(_cfg(), tmp_path / "a", jobs=0)
+    with pytest.raises(ValueError, match="threads = 2"):
+        ablate(_cfg().with_section("train", threads=2), tmp_path / "b", jobs=2)
+
+
+def test_cli_jobs_must_be_positive_and_fit_the_configs_threads(tmp_path, capsys):
+    from mvio.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["ablate", "--config", "tiny", "--out", str(tmp_path / "a"), "--jobs", "0"])
+    assert e.value.code == 2 and "--jobs: must be >= 1, got '0'" in capsys.readouterr().err
+    tiny = (Path(__file__).parents[2] / "configs" / "tiny.toml").read_text()
+    assert "\nthreads = 1" in tiny
+    cfg = tmp_path / "threads2.toml"
+    cfg.write_text(tiny.replace("\nthreads = 1", "\nthreads = 2"))
+    rc = main(["ablate", "--config", str(cfg), "--out", str(tmp_path / "b"), "--jobs", "2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "[train] threads = 2" in err and "Traceback" not in err

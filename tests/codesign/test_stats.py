@@ -6,11 +6,18 @@ import pytest
 from scipy.stats import t as student_t
 
 from codesign.stats import (
+    UNRESOLVED,
+    WITHIN,
+    WORSE,
     mean_std,
     paired_bootstrap_rmse_ci,
+    paired_bootstrap_rmse_ratio_ci,
     paired_delta_rmse_ci,
     paired_t_ci,
+    ratio_verdict,
     rmse_difference,
+    rmse_ratio,
+    t_ci,
 )
 
 
@@ -104,3 +111,54 @@ def test_bad_inputs_name_the_problem():
         paired_bootstrap_rmse_ci(np.ones(5), np.ones(5), level=1.5)
     with pytest.raises(ValueError, match="n_boot"):
         paired_bootstrap_rmse_ci(np.ones(5), np.ones(5), n_boot=10)
+
+
+def test_t_interval_of_a_mean_matches_the_closed_form():
+    ci = t_ci([1.0, 2.0, 3.0])
+    half = 4.302652729911275 / math.sqrt(3)  # t_{0.975, 2} * sd (= 1) / sqrt(3)
+    assert (ci.estimate, ci.lo, ci.hi, ci.n) == pytest.approx((2.0, 2.0 - half, 2.0 + half, 3))
+
+
+def test_ratio_of_proportional_errors_is_exact_in_every_resample():
+    """err_A = c_s err_B in seed s: every resample's ratio is mean(c), so the interval has
+    no width."""
+    rng = np.random.default_rng(3)
+    b = rng.normal(0, 0.05, (2, 40))
+    a = np.array([[1.05], [1.15]]) * b
+    assert rmse_ratio(a, b) == pytest.approx(1.10, abs=1e-12)
+    ci = paired_bootstrap_rmse_ratio_ci(a, b, n_boot=500)
+    assert (ci.estimate, ci.lo, ci.hi) == pytest.approx((1.10, 1.10, 1.10), abs=1e-12)
+
+
+def test_ratio_bootstrap_covers_the_true_rmse_ratio_at_about_the_nominal_rate():
+    """Errors N(0, sa^2), N(0, sb^2), correlated: the population RMSE ratio is sa / sb."""
+    rng = np.random.default_rng(2024)
+    sa, sb, n, reps = 0.066, 0.06, 120, 200
+    hits = 0
+    for r in range(reps):
+        a, b = _pair(rng, n, sa, sb, 0.6)
+        ci = paired_bootstrap_rmse_ratio_ci(a, b, n_boot=400, seed=r)
+        hits += ci.lo <= sa / sb <= ci.hi
+    # 200 replications: the coverage estimate has sd ~ 0.015 around 0.95
+    assert 0.89 <= hits / reps <= 0.99
+
+
+@pytest.mark.parametrize(
+    ("intervals", "want"),
+    [
+        ([(0.95, 1.08), (1.00, 1.10)], WITHIN),  # the limit itself is within
+        ([(0.95, 1.08), (1.00, 1.11)], UNRESOLVED),  # one upper bound above
+        ([(1.11, 1.30), (1.20, 1.40)], WORSE),
+        ([(1.10, 1.30), (1.20, 1.40)], UNRESOLVED),  # worse needs lo > limit
+        ([(0.90, 1.20), (0.95, 1.15)], UNRESOLVED),  # both straddle the limit
+        ([None, (1.00, 1.05)], UNRESOLVED),  # one seed: no interval over seeds
+        ([None, (1.20, 1.30)], UNRESOLVED),
+    ],
+)
+def test_ratio_verdict(intervals, want):
+    assert ratio_verdict(intervals, 1.10) == want
+
+
+def test_ratio_verdict_rejects_an_inverted_interval():
+    with pytest.raises(ValueError, match="lo <= hi"):
+        ratio_verdict([(1.2, 1.1)])

@@ -200,6 +200,7 @@ def test_bf16_step_keeps_the_mask_gradients(cfg):
 
 
 def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
+    import codesign.train as T
     from codesign.train import configure_threads
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -208,11 +209,85 @@ def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
     try:
         assert configure_threads(0, load=0.0) == cores == torch.get_num_threads()
         assert "warning" not in capsys.readouterr().out
-        assert configure_threads(0, load=float(cores) + 3) == 1 == torch.get_num_threads()
-        out = capsys.readouterr().out
-        assert "warning: load average" in out and f"on {cores} cores" in out
+        if cores > 1:
+            assert configure_threads(0, load=float(cores) + 3) == 1 == torch.get_num_threads()
+            out = capsys.readouterr().out
+            assert "warning: other processes keep" in out and f"of {cores} cores busy" in out
+            # the automatic choice probes the other processes' busy cores
+            monkeypatch.setattr(T, "other_busy_cores", lambda: (cores - 1.0, "probe"))
+            assert configure_threads(0) == 1
+            assert "(probe)" in capsys.readouterr().out
         assert configure_threads(3, load=99.0) == 3  # an explicit count is obeyed
+
+        def no_probe():
+            raise AssertionError("probed on one core")
+
+        monkeypatch.setattr(T, "other_busy_cores", no_probe)
         monkeypatch.setenv("OMP_NUM_THREADS", "1")
-        assert configure_threads(0, load=0.0) == 1  # and OMP_NUM_THREADS caps the choice
+        # OMP_NUM_THREADS caps the choice; one core: nothing to probe or warn about
+        assert configure_threads(0) == 1 and configure_threads(0, load=5.0) == 1
+        assert capsys.readouterr().out == ""
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize(
+    ("cores", "busy", "threads", "warns"),
+    [
+        (2, 0.0, 2, False),
+        (2, 0.4, 2, False),  # a short blip of another process: both cores
+        (2, 1.2, 1, True),
+        (2, 1.9, 1, True),
+        (2, 7.0, 1, True),
+        (4, 1.6, 2, True),
+        (4, 0.3, 4, False),
+        (1, 3.0, 1, False),  # one core: no choice, nothing to warn about
+    ],
+)
+def test_automatic_thread_count_from_the_busy_cores(cores, busy, threads, warns):
+    from codesign.train import auto_threads
+
+    n, warning = auto_threads(cores, busy, "sampled")
+    assert n == threads and (warning is not None) == warns
+    if warns:
+        assert f"{busy:.1f} of {cores} cores busy (sampled)" in warning
+        assert f"training with {threads} thread(s)" in warning
+
+
+_STAT0 = """cpu  300 0 100 500 10 0 0 7 3 0
+cpu0 100 0 50 250 5 0 0 0 0 0
+cpu1 200 0 50 250 5 0 0 7 3 0
+intr 12345 0 0
+ctxt 999
+"""
+# 25 ticks later per CPU: cpu0 fully busy (user 20, system 3, irq 1, softirq 1); cpu1 idle
+# 5 and stolen 20 (the hypervisor's, not this machine's processes), its 9 guest ticks
+# already counted in user
+_STAT1 = """cpu  320 0 103 505 10 1 1 27 12 0
+cpu0 120 0 53 250 5 1 1 0 0 0
+cpu1 200 0 50 255 5 0 0 27 12 0
+"""
+
+
+def test_busy_cores_from_two_proc_stat_samples():
+    from codesign.train import busy_cores, cpu_times
+
+    # cpu0: busy 150 of 405 ticks; cpu1: busy 250 of 512 (steal 7 in the total, guest 3 not)
+    assert cpu_times(_STAT0) == (400, 917, 2)
+    assert cpu_times(_STAT0, {1}) == (250, 512, 1)
+    assert busy_cores(cpu_times(_STAT0), cpu_times(_STAT1)) == pytest.approx(1.0)
+    assert busy_cores(cpu_times(_STAT0, {0}), cpu_times(_STAT1, {0})) == pytest.approx(1.0)
+    assert busy_cores(cpu_times(_STAT0, {1}), cpu_times(_STAT1, {1})) == 0.0
+    assert busy_cores(cpu_times(_STAT0), cpu_times(_STAT0)) == 0.0  # no tick elapsed
+    with pytest.raises(ValueError, match="no per-CPU lines"):
+        cpu_times(_STAT0, {5})
+
+
+def test_without_proc_stat_the_load_average_is_the_fallback(monkeypatch, tmp_path):
+    import codesign.train as T
+
+    monkeypatch.setattr(T, "PROC_STAT", tmp_path / "no-proc-stat")
+    monkeypatch.setattr(T.os, "getloadavg", lambda: (5.0, 5.0, 5.0))
+    busy, source = T.other_busy_cores()
+    assert source == "1-min load average"
+    assert busy == pytest.approx(T.other_load(), abs=0.05) and 0.0 <= busy <= 5.0
