@@ -736,7 +736,9 @@ def ablate(
             with the config's threads. N > 1: the incomplete cells are computed first by N
             spawned processes of one intra-op thread each (:func:`compute_cells_in_jobs`;
             needs ``[train] threads`` 0 or 1), then the tables are assembled here from the
-            complete cells. Cells and their folders are the same either way.
+            complete cells. Cells and their folders are the same either way. The workers
+            are spawned: a script that calls this must do so under
+            ``if __name__ == "__main__":`` (``mvio`` does).
     """
     for t in tables:
         if t not in TABLES:
