@@ -13,7 +13,11 @@ The pipeline (all seeded by the config's data seed, ``Config.data_seed``):
    trajectory of the split; the height column is multiplied by 1 + U(-r, r) (height
    randomisation). Target: the mean forward speed over the last ``target_span_s`` (0.1 s);
    ``target_rev``: the target of the time-reversed window (minus the mean over the first
-   span), used by the random reversal augmentation.
+   span), used by the random reversal augmentation. On undulating ground (``[synth]
+   terrain_amplitude_m`` > 0, or attitude vibration) each window also carries its
+   trajectory's :class:`~optics.terrain.HeightField` (:func:`trajectory_terrains`) and the
+   chassis attitude of its samples, and the height randomisation scales the clearance above
+   the wheel plane (h - ground_m), not the height above the datum.
 4. **Cache**: the mask-independent part of the simulation
    (:func:`optics.simulator.prepare`) is computed once per window and kept; each training step
    turns it into signals for the current mask (:func:`optics.simulator.signals_from_prepared`),
@@ -22,7 +26,8 @@ The pipeline (all seeded by the config's data seed, ``Config.data_seed``):
 5. **Augmentation** (training only): with probability ``reverse_prob`` a window is time
    reversed. The optical signals of reversed poses are the reversed signals (the view at a
    pose does not depend on time), so this flips the simulated window and uses
-   ``target_rev``; no new simulation is needed.
+   ``target_rev``; no new simulation is needed (with terrain too: the view at a pose and
+   attitude does not depend on time).
 
 The decoder input is (2, T) = (s_cos, s_sin) in volts, each made zero-mean per window.
 """
@@ -44,6 +49,7 @@ from optics.simulator import (
     prepare,
     signals_from_prepared,
 )
+from optics.terrain import HeightField
 from optics.textures import (
     Ground,
     Texture,
@@ -55,7 +61,7 @@ from optics.textures import (
 from optics.trajectory import Trajectory
 
 from .config import Config
-from .synth import synth_set
+from .synth import chassis_attitude, synth_seeds, synth_set, trajectory_terrain
 from .tartanground import find_sequences, load_tartanground
 
 SPLITS = ("train", "val", "test")
@@ -77,7 +83,12 @@ def load_trajectories(cfg: Config) -> tuple[list[Trajectory], list[str]]:
     """The config's trajectories at 1 kHz and a name for each (recorded in the split)."""
     d = cfg.data
     if d.source == "synth":
-        trajs = synth_set(cfg.synth_settings(), d.n_trajectories, seed=cfg.data_seed)
+        trajs = synth_set(
+            cfg.synth_settings(),
+            d.n_trajectories,
+            seed=cfg.data_seed,
+            mount_offset_m=cfg.geometry.mount_offset_m,
+        )
         names = [f"synth-{cfg.data_seed}-{i}" for i in range(len(trajs))]
     else:
         paths = find_sequences(d.tartanground_root)
@@ -90,6 +101,16 @@ def load_trajectories(cfg: Config) -> tuple[list[Trajectory], list[str]]:
                 f"({d.window_samples})"
             )
     return trajs, names
+
+
+def trajectory_terrains(cfg: Config, n: int) -> list[HeightField] | None:
+    """The ground of each of the config's ``n`` trajectories, or None when all are flat
+    (recorded trajectories: flat). The same fields the synthetic generator put the chassis
+    on (:func:`codesign.synth.trajectory_terrain` of each trajectory's seed)."""
+    s = cfg.synth_settings()
+    if cfg.data.source != "synth" or s.terrain_amplitude_m == 0:
+        return None
+    return [trajectory_terrain(s, seed) for seed in synth_seeds(n, cfg.data_seed)]
 
 
 def split_indices(n: int, fractions, seed: int) -> dict[str, list[int]]:
@@ -129,6 +150,8 @@ class Windows:
         grounds: N grounds (TileMosaic of the split's textures).
         traj: (N,) trajectory index; start: (N,) first sample; h_scale: (N,) height factor;
         mosaic_seed: (N,) seed of each window's mosaic.
+        terrain: N height fields (the window's trajectory's), or None: flat ground.
+        attitude: (N, T, 2) float64 chassis (pitch_rad, roll_rad), or None: level.
     """
 
     poses: torch.Tensor
@@ -139,9 +162,28 @@ class Windows:
     start: np.ndarray
     h_scale: np.ndarray
     mosaic_seed: np.ndarray
+    terrain: list[HeightField] | None = None
+    attitude: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
+
+    def subset(self, idx) -> Windows:
+        """The windows at positions ``idx`` (a sequence of ints)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        t = torch.as_tensor(idx)
+        return Windows(
+            self.poses[t],
+            self.target[t],
+            self.target_rev[t],
+            [self.grounds[i] for i in idx],
+            self.traj[idx],
+            self.start[idx],
+            self.h_scale[idx],
+            self.mosaic_seed[idx],
+            None if self.terrain is None else [self.terrain[i] for i in idx],
+            None if self.attitude is None else self.attitude[t],
+        )
 
     def record(self) -> dict:
         return {
@@ -163,8 +205,13 @@ def make_windows(
     height_range: float,
     tile_m: float,
     seed,
+    terrains: list[HeightField] | None = None,
 ) -> Windows:
-    """n windows from the given trajectories, seen over mosaics of the given textures."""
+    """n windows from the given trajectories, seen over mosaics of the given textures.
+
+    ``terrains``: the ground of every trajectory of ``trajs`` (index-aligned), or None: flat.
+    A trajectory's chassis attitude (:func:`codesign.synth.chassis_attitude`) goes with its
+    windows either way."""
     if not traj_ids:
         raise DataError("no trajectories in this split")
     if not textures:
@@ -181,6 +228,9 @@ def make_windows(
     poses = np.empty((n, window, 5))
     target = np.empty(n)
     target_rev = np.empty(n)
+    atts = [chassis_attitude(trajs[i]) for i in traj_ids]
+    shaped = any(a is not None for a in atts)
+    attitude = np.zeros((n, window, 2)) if shaped else None
     speeds = {}
     for j, (w, s0) in enumerate(zip(which, starts)):
         tr = trajs[traj_ids[w]]
@@ -189,8 +239,14 @@ def make_windows(
         sl = slice(int(s0), int(s0) + window)
         p = tr.poses[sl].copy()
         p[:, 0] -= p[0, 0]
-        p[:, 4] *= h_scale[j]
+        if "ground_m" in tr.extra:  # scale the clearance above the wheel plane
+            g = tr.extra["ground_m"][sl]
+            p[:, 4] = g + h_scale[j] * (p[:, 4] - g)
+        else:
+            p[:, 4] *= h_scale[j]
         poses[j] = p
+        if shaped and atts[w] is not None:
+            attitude[j] = atts[w][sl]
         v = speeds[w][sl]
         target[j] = v[-span:].mean()
         target_rev[j] = -v[:span].mean()
@@ -204,6 +260,8 @@ def make_windows(
         starts,
         h_scale,
         mseed.astype(np.int64),
+        None if terrains is None else [terrains[traj_ids[w]] for w in which],
+        None if attitude is None else torch.from_numpy(attitude),
     )
 
 
@@ -231,6 +289,7 @@ def build_dataset(
     cfg = cfg.resolved()
     d = cfg.data
     trajs_, names = trajs if trajs is not None else load_trajectories(cfg)
+    terrains = trajectory_terrains(cfg, len(trajs_))
     textures = textures if textures is not None else load_textures(cfg)
     tsplit = split_textures(textures, d.split, seed=cfg.data_seed)
     tidx = split_indices(len(trajs_), d.split, cfg.data_seed)
@@ -250,6 +309,7 @@ def build_dataset(
             height_range=thr if s == "test" else hr,
             tile_m=d.tile_m,
             seed=derive_seed(cfg.data_seed, s, "windows"),
+            terrains=terrains,
         )
     record = {
         "seed": cfg.data_seed,
@@ -258,6 +318,12 @@ def build_dataset(
         "height_range_frac": {"train": hr, "val": hr, "test": thr},
         "windows": {s: out[s].record() for s in splits},
     }
+    if terrains is not None:
+        record["terrain"] = {
+            "amplitude_m": cfg.synth.terrain_amplitude_m,
+            "wavelength_m": cfg.synth.terrain_wavelength_m,
+            "seeds": {s: [terrains[i].seed for i in tidx[s]] for s in SPLITS},
+        }
     return Dataset(out, record)
 
 
@@ -298,13 +364,29 @@ def concat_views(views: list[PreparedViews]) -> PreparedViews:
 
 
 def prepare_windows(
-    windows: Windows, mask: Mask, cfg: Config, *, chunk: int = 32, desc: str = "prepare"
+    windows: Windows,
+    mask: Mask,
+    cfg: Config,
+    *,
+    chunk: int = 32,
+    terrain_chunk: int = 4,
+    desc: str = "prepare",
 ) -> PreparedSet:
-    """Run :func:`optics.simulator.prepare` over all windows, in chunks."""
+    """Run :func:`optics.simulator.prepare` over all windows, in chunks.
+
+    Windows on terrain or with an attitude go in chunks of ``terrain_chunk``: their height
+    rasters (0.25 mm nodes over each window's path, float64) would be too large at 32."""
     n = len(windows)
+    shaped = windows.terrain is not None or windows.attitude is not None
+    if shaped:
+        chunk = min(chunk, terrain_chunk)
     parts = []
     for i0 in tqdm(range(0, n, chunk), desc=desc, leave=False, disable=n <= chunk):
         sl = slice(i0, min(n, i0 + chunk))
+        kw = {}
+        if shaped:  # else exactly the planar call
+            kw["terrain"] = None if windows.terrain is None else windows.terrain[sl]
+            kw["attitude"] = None if windows.attitude is None else windows.attitude[sl]
         parts.append(
             prepare(
                 windows.poses[sl],
@@ -313,6 +395,7 @@ def prepare_windows(
                 cfg.geometry,
                 cfg.optics,
                 cfg.illumination,
+                **kw,
             )
         )
     return PreparedSet(concat_views(parts))

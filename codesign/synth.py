@@ -9,12 +9,22 @@ them with acceleration and yaw-acceleration limits, so speeds ramp instead of ju
 * chassis vibration: height oscillation at a few random frequencies (5-40 Hz), amplitude
   growing with speed;
 * height changes: a slow random walk of the mask-plane height around h_nom (uneven ground),
-  bounded to +-``height_change_frac``.
+  bounded to +-``height_change_frac``;
+* undulating ground (``terrain_amplitude_m`` > 0): the robot drives over a seeded
+  :class:`optics.terrain.HeightField` (:func:`trajectory_terrain`); the chassis rests on it
+  (:func:`optics.terrain.chassis_on_terrain`: the plane through the four wheel contacts,
+  ``wheelbase_m`` x ``track_m``, sets pitch and roll), so the attitude follows the ground
+  under the wheels, and the generated height becomes the mask plane's clearance above that
+  plane; optional pitch/roll vibration (``pitch_vibration_rad``, ``roll_vibration_rad``)
+  on top. Without terrain and vibration the trajectory is bit for bit that of before.
 
 Everything is sampled at ``rate_hz`` (1 kHz: the decoder's rate) and returned as an
 :class:`optics.trajectory.Trajectory` with extra columns ``v_fwd`` (true forward speed of the
 rotation centre along the body axis, m/s; the sensor sits on that axis so it shares it),
-``yaw_rate`` (rad/s) and ``v_lat`` (slip, m/s).
+``yaw_rate`` (rad/s) and ``v_lat`` (slip, m/s). With terrain or attitude vibration it also
+has ``pitch_rad``, ``roll_rad`` (:func:`chassis_attitude` reads them) and ``ground_m`` (the
+wheel plane's height under the mask centre, m, world datum: h - ground_m is the clearance
+part that height randomisation scales), and ``h`` is then above the datum z = 0.
 """
 
 from __future__ import annotations
@@ -24,7 +34,15 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from optics.io import derive_seed
+from optics.terrain import MAX_ATTITUDE_RAD, HeightField, chassis_on_terrain
 from optics.trajectory import Trajectory
+
+RATE_COLUMNS = ("v_fwd", "yaw_rate", "v_lat")
+"""Extra columns that are rates (zero at rest); the others are states (held at rest)."""
+MAX_SLOPE_RMS = 1.0
+"""Bound of the terrain's r.m.s. slope per axis, 2 pi amplitude / wavelength: the view's rays
+(|d_z| / |d_xy| >= 1.2 on the own films) must meet the ground once (optics.terrain)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +66,19 @@ class SynthSettings:
         vibration_m: chassis vibration amplitude at top speed, m (plus 10 % at rest).
         height_change_frac: bound of the slow height change, fraction of h_nom.
         h_nom_m: nominal height of the mask plane above the ground, m.
+        terrain_amplitude_m: r.m.s. height of the undulating ground, m, in [0, 0.01]
+            (0: flat, the default: the planar model). A Gaussian-correlated field
+            (:meth:`optics.terrain.HeightField.gaussian`), one seeded field per trajectory.
+        terrain_wavelength_m: its correlation wavelength, m, in (0, 100]; the r.m.s.
+            slope per axis, 2 pi amplitude / wavelength, must be <= 1.
+        wheelbase_m: distance between the front and rear wheel contacts, m, in (0, 2]
+            (the chassis rests on the terrain on four contacts; the sensor's position on the
+            chassis is ``[geometry] mount_offset_m`` ahead of their centre).
+        track_m: distance between the left and right wheel contacts, m, in (0, 2]
+            (default: the Leo Rover's 0.359 m, ``odometry.baselines.SkidSteerRobot``).
+        pitch_vibration_rad, roll_vibration_rad: r.m.s. of an extra chassis pitch / roll
+            vibration at top speed, rad, in [0, 0.1] (three random tones of 5-40 Hz growing
+            with speed like the height vibration; 0: none, the default).
     """
 
     duration_s: float = 10.0
@@ -65,6 +96,12 @@ class SynthSettings:
     vibration_m: float = 3e-4
     height_change_frac: float = 0.05
     h_nom_m: float = 0.06
+    terrain_amplitude_m: float = 0.0
+    terrain_wavelength_m: float = 0.05
+    wheelbase_m: float = 0.3
+    track_m: float = 0.359
+    pitch_vibration_rad: float = 0.0
+    roll_vibration_rad: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -99,6 +136,38 @@ class SynthSettings:
             )
         if self.height_change_frac >= 0.9:
             raise ValueError("SynthSettings.height_change_frac must be < 0.9")
+        bounds = {
+            "terrain_amplitude_m": (0.0, 0.01, False),
+            "terrain_wavelength_m": (0.0, 100.0, True),
+            "wheelbase_m": (0.0, 2.0, True),
+            "track_m": (0.0, 2.0, True),
+            "pitch_vibration_rad": (0.0, 0.1, False),
+            "roll_vibration_rad": (0.0, 0.1, False),
+        }
+        for name, (lo, hi, open_lo) in bounds.items():
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and math.isfinite(v)
+            if not (ok and (v > lo if open_lo else v >= lo) and v <= hi):
+                interval = f"{'(' if open_lo else '['}{lo:g}, {hi:g}]"
+                raise ValueError(f"SynthSettings.{name} must lie in {interval}, got {v!r}")
+        slope = 2 * math.pi * self.terrain_amplitude_m / self.terrain_wavelength_m
+        if slope > MAX_SLOPE_RMS:
+            raise ValueError(
+                f"SynthSettings: terrain r.m.s. slope 2 pi terrain_amplitude_m / "
+                f"terrain_wavelength_m = {slope:.3g} (terrain_amplitude_m = "
+                f"{self.terrain_amplitude_m!r}, terrain_wavelength_m = "
+                f"{self.terrain_wavelength_m!r}) must be <= {MAX_SLOPE_RMS}: steeper ground "
+                "would hide itself from the sensor's rays"
+            )
+
+    @property
+    def shaped(self) -> bool:
+        """True when the trajectories carry a chassis attitude (terrain or vibration)."""
+        return (
+            self.terrain_amplitude_m > 0
+            or self.pitch_vibration_rad > 0
+            or self.roll_vibration_rad > 0
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -125,8 +194,46 @@ def _smooth(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(pad, k, mode="valid")
 
 
-def synth_trajectory(settings: SynthSettings | None = None, seed: int = 0) -> Trajectory:
-    """One seeded synthetic trajectory (same seed and settings: same trajectory)."""
+def trajectory_terrain(settings: SynthSettings, seed: int) -> HeightField | None:
+    """The ground of the trajectory with ``seed``: its own Gaussian field, or None when flat.
+
+    The one place a trajectory's seed becomes its field: the generator (the attitude) and
+    the data path (the optics) both call it."""
+    if settings.terrain_amplitude_m == 0:
+        return None
+    return HeightField.gaussian(
+        settings.terrain_amplitude_m,
+        settings.terrain_wavelength_m,
+        derive_seed(seed, "terrain", bits=32),
+    )
+
+
+def chassis_attitude(traj: Trajectory) -> np.ndarray | None:
+    """(N, 2) (pitch_rad, roll_rad) of a trajectory's chassis, or None for a level one."""
+    if "pitch_rad" not in traj.extra:
+        return None
+    return np.stack([traj.extra["pitch_rad"], traj.extra["roll_rad"]], -1)
+
+
+def _vibration(rng, t: np.ndarray, speed_frac: np.ndarray, rms: float) -> np.ndarray:
+    """Three tones of 5-40 Hz scaled to r.m.s. ``rms`` at top speed (10 % at rest)."""
+    out = np.zeros_like(t)
+    amp = rng.uniform(0.3, 1.0, 3)
+    for a in amp:
+        f = rng.uniform(5.0, 40.0)
+        out += a * np.sin(2 * math.pi * f * t + rng.uniform(0, 2 * math.pi))
+    # r.m.s. of sum a_i sin(.) is sqrt(sum a_i^2 / 2)
+    return out * rms / math.sqrt(0.5 * float((amp * amp).sum())) * (0.1 + 0.9 * speed_frac)
+
+
+def synth_trajectory(
+    settings: SynthSettings | None = None, seed: int = 0, mount_offset_m: float = 0.0
+) -> Trajectory:
+    """One seeded synthetic trajectory (same seed and settings: same trajectory).
+
+    ``mount_offset_m``: the sensor centre ahead of the wheel contacts' centre, m
+    (``[geometry] mount_offset_m``); it matters only on terrain (the wheel plane's height
+    under the sensor)."""
     s = settings or SynthSettings()
     rng = np.random.default_rng(seed)
     n = int(round(s.duration_s * s.rate_hz))
@@ -191,18 +298,57 @@ def synth_trajectory(settings: SynthSettings | None = None, seed: int = 0) -> Tr
         vib += rng.uniform(0.3, 1.0) * np.sin(2 * math.pi * f * t + rng.uniform(0, 2 * math.pi))
     vib *= s.vibration_m / 3.0 * (0.1 + np.abs(v_fwd) / s.max_speed_m_s)
     h = np.maximum(s.h_nom_m + slow + vib, 0.1 * s.h_nom_m)
-    return Trajectory(
-        t,
-        x,
-        y,
-        yaw,
-        h,
-        {"v_fwd": v_fwd, "yaw_rate": yaw_rate, "v_lat": v_lat},
-        source=f"synth(seed={seed})",
-    )
+    extra = {"v_fwd": v_fwd, "yaw_rate": yaw_rate, "v_lat": v_lat}
+    if s.shaped:
+        h, extra = _on_terrain(s, seed, t, x, y, yaw, h, v_fwd, extra, mount_offset_m)
+    return Trajectory(t, x, y, yaw, h, extra, source=f"synth(seed={seed})")
 
 
-def synth_set(settings: SynthSettings | None, n: int, seed: int = 0) -> list[Trajectory]:
-    """``n`` independent trajectories with seeds derived from ``seed``."""
-    ss = np.random.SeedSequence(seed).spawn(n)
-    return [synth_trajectory(settings, int(s.generate_state(1)[0])) for s in ss]
+def _on_terrain(s, seed, t, x, y, yaw, clearance, v_fwd, extra, mount_offset_m):
+    """Heights above the datum and the chassis attitude of a robot on its terrain.
+
+    chassis_on_terrain with clearance 1 gives h1 = ground + N with N = sqrt(1 + b^2 + c^2) =
+    1 / (cos pitch cos roll) (b, c the wheel plane's slopes), so the generated clearance c(t)
+    sits at h = ground + c N: c along the chassis's -z above the wheel plane."""
+    field = trajectory_terrain(s, seed)
+    if field is None:
+        ground = np.zeros_like(t)
+        att = np.zeros((t.size, 2))
+        h = clearance
+    else:
+        h1, att = chassis_on_terrain(
+            field, x, y, yaw, 1.0, mount_offset_m, s.wheelbase_m, s.track_m
+        )
+        n = 1.0 / (np.cos(att[:, 0]) * np.cos(att[:, 1]))
+        ground = h1 - n
+        h = ground + clearance * n
+    # a separate stream: the motion is the same with and without vibration
+    rng = np.random.default_rng([seed % 2**63, 2])
+    frac = np.abs(v_fwd) / s.max_speed_m_s
+    pitch = att[:, 0] + _vibration(rng, t, frac, s.pitch_vibration_rad)
+    roll = att[:, 1] + _vibration(rng, t, frac, s.roll_vibration_rad)
+    if np.any(h <= 0):  # poses' h is above the datum z = 0 and must stay positive
+        raise ValueError(
+            f"synthetic trajectory (seed {seed}): the ground dips {float(-ground.min()):.3g} m "
+            f"below the datum, more than the sensor's height; lower [synth] "
+            f"terrain_amplitude_m ({s.terrain_amplitude_m!r}) or raise h_nom_m"
+        )
+    worst = float(max(np.abs(pitch).max(), np.abs(roll).max()))
+    if worst > MAX_ATTITUDE_RAD:
+        raise ValueError(
+            f"synthetic trajectory (seed {seed}): chassis attitude reaches {worst:.3g} rad "
+            f"> {MAX_ATTITUDE_RAD} rad; lower [synth] terrain_amplitude_m or the vibration"
+        )
+    return h, {**extra, "pitch_rad": pitch, "roll_rad": roll, "ground_m": ground}
+
+
+def synth_seeds(n: int, seed: int = 0) -> list[int]:
+    """The seeds of the ``n`` trajectories of :func:`synth_set` (each also seeds its terrain)."""
+    return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def synth_set(
+    settings: SynthSettings | None, n: int, seed: int = 0, mount_offset_m: float = 0.0
+) -> list[Trajectory]:
+    """``n`` independent trajectories with seeds derived from ``seed`` (:func:`synth_seeds`)."""
+    return [synth_trajectory(settings, s, mount_offset_m) for s in synth_seeds(n, seed)]

@@ -314,18 +314,7 @@ class SplitData:
 def shard(w: D.Windows, rank: int, world: int) -> D.Windows:
     if world == 1:
         return w
-    idx = np.arange(rank, len(w), world)
-    t = torch.as_tensor(idx)
-    return D.Windows(
-        w.poses[t],
-        w.target[t],
-        w.target_rev[t],
-        [w.grounds[i] for i in idx],
-        w.traj[idx],
-        w.start[idx],
-        w.h_scale[idx],
-        w.mosaic_seed[idx],
-    )
+    return w.subset(np.arange(rank, len(w), world))
 
 
 def make_split_data(

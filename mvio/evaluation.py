@@ -6,8 +6,11 @@ split laid as a mosaic):
 
 1. the four detector signals are simulated (:func:`optics.simulator.simulate`) with the
    scenario's lighting (indoor: LED + room light with mains flicker; outdoor: daylight with
-   slow lighting changes) and electronics, then pre-processed as a recording would be
-   (notch, 450 Hz low-pass, 1 kHz; the synthetic DAQ runs at 1 kHz to keep the cost down);
+   slow lighting changes) and ground (indoor: flat; outdoor: an undulating seeded height
+   field per trajectory with the chassis resting on it, so pitch and roll follow the ground
+   under the wheels: ``EvalConfig.outdoor_terrain_*``) and electronics, then pre-processed
+   as a recording would be (notch, 450 Hz low-pass, 1 kHz; the synthetic DAQ runs at
+   1 kHz to keep the cost down);
 2. the decoder runs on 1 s windows at each update rate's stride, the uncertainty gate and the
    median filter clean the estimates, and the speed is fused with the bias-corrected gyro;
 3. the same run gives the wheel-encoder baselines (same gyro) and, on indoor runs, the
@@ -34,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from codesign.analytic import AnalyticalDecoder
+from codesign.synth import RATE_COLUMNS, chassis_attitude
 from odometry import baselines as bl
 from odometry.decoder import SpeedDecoder
 from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
@@ -262,6 +266,11 @@ class EvalConfig:
         gate: uncertainty gate and median filter.
         preprocess: the pre-processing chain applied to the (1 kHz) synthetic DAQ.
         signals: ``simulator`` (optics) or ``toy`` (ideal quadrature signals, for tests).
+        outdoor_terrain_amplitude_m: r.m.s. height of the outdoor runs' undulating ground,
+            m (``[synth] terrain_amplitude_m``: [0, 0.01], 0: flat); indoor runs are flat.
+        outdoor_terrain_wavelength_m: its correlation wavelength, m (> 0).
+        outdoor_pitch_vibration_rad, outdoor_roll_vibration_rad: extra chassis vibration
+            r.m.s. at top speed, rad, in [0, 0.1] (:class:`codesign.synth.SynthSettings`).
         mosaic_tile_m: tile size of the held-out texture mosaic.
         batch: decoder batch size.
     """
@@ -279,6 +288,10 @@ class EvalConfig:
     signals: str = "simulator"
     mosaic_tile_m: float = 1.0
     batch: int = 256
+    outdoor_terrain_amplitude_m: float = 1e-3
+    outdoor_terrain_wavelength_m: float = 0.05
+    outdoor_pitch_vibration_rad: float = 0.0
+    outdoor_roll_vibration_rad: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [r for r in self.rates if r not in STRIDE_MS]
@@ -292,6 +305,26 @@ class EvalConfig:
             raise EvaluationError("flow resolutions must be >= 2")
         if self.signals not in ("simulator", "toy"):
             raise EvaluationError(f"signals must be 'simulator' or 'toy', got {self.signals!r}")
+        try:
+            self.synth_terrain("outdoor")
+        except ValueError as e:
+            raise EvaluationError(f"outdoor terrain: {e}") from e
+
+    def synth_terrain(self, environment: str) -> dict:
+        """The :class:`codesign.synth.SynthSettings` fields of an environment's ground and
+        attitude (indoor: flat, level; outdoor: the ``outdoor_*`` settings), checked."""
+        from codesign.synth import SynthSettings
+
+        if environment != "outdoor":
+            return {}
+        kw = {
+            "terrain_amplitude_m": self.outdoor_terrain_amplitude_m,
+            "terrain_wavelength_m": self.outdoor_terrain_wavelength_m,
+            "pitch_vibration_rad": self.outdoor_pitch_vibration_rad,
+            "roll_vibration_rad": self.outdoor_roll_vibration_rad,
+        }
+        SynthSettings(**kw)  # validates (units, ranges, slope)
+        return kw
 
     @classmethod
     def from_scale(
@@ -363,17 +396,53 @@ def with_static_start(traj: Trajectory, static_s: float) -> Trajectory:
     def pre(a, fill=None):
         return np.concatenate([np.full(n0, a[0] if fill is None else fill), a])
 
-    extra = {k: pre(v, 0.0) for k, v in traj.extra.items()}
+    # rates are zero at rest; states (attitude, ground height) hold their first value
+    extra = {k: pre(v, 0.0 if k in RATE_COLUMNS else None) for k, v in traj.extra.items()}
     return Trajectory(
         t, pre(traj.x_m), pre(traj.y_m), pre(traj.yaw_rad), pre(traj.h_m), extra, traj.source
     )
 
 
-def make_trajectory(spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float) -> Trajectory:
-    from codesign.synth import SynthSettings, synth_trajectory
+def synth_settings(spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float):
+    """The :class:`codesign.synth.SynthSettings` of one trajectory of the suite."""
+    from codesign.synth import SynthSettings
 
-    s = SynthSettings(**{**spec.scenario.synth, "duration_s": cfg.duration_s, "h_nom_m": h_nom_m})
-    return with_static_start(synth_trajectory(s, seed=spec.seed), spec.scenario.static_s)
+    env = cfg.synth_terrain(spec.scenario.environment)
+    return SynthSettings(
+        **{**spec.scenario.synth, **env, "duration_s": cfg.duration_s, "h_nom_m": h_nom_m}
+    )
+
+
+def make_trajectory(
+    spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float, mount_offset_m: float = 0.0
+) -> Trajectory:
+    from codesign.synth import synth_trajectory
+
+    s = synth_settings(spec, cfg, h_nom_m)
+    traj = synth_trajectory(s, seed=spec.seed, mount_offset_m=mount_offset_m)
+    return with_static_start(traj, spec.scenario.static_s)
+
+
+def trajectory_terrain(spec: TrajectorySpec, cfg: EvalConfig, h_nom_m: float):
+    """The ground of one trajectory of the suite (a HeightField), or None: flat."""
+    from codesign.synth import trajectory_terrain as terrain_of
+
+    return terrain_of(synth_settings(spec, cfg, h_nom_m), spec.seed)
+
+
+def terrain_record(cfg: EvalConfig, specs: list[TrajectorySpec], h_nom_m: float) -> dict:
+    """What summary.json records of the ground: per environment, the settings and each
+    trajectory's field seed (None: flat)."""
+    out: dict = {}
+    for env in ("indoor", "outdoor"):
+        kw = cfg.synth_terrain(env)
+        seeds = {}
+        for spec in specs:
+            if spec.scenario.environment == env:
+                f = trajectory_terrain(spec, cfg, h_nom_m)
+                seeds[spec.ident] = None if f is None else f.seed
+        out[env] = {"flat": not kw.get("terrain_amplitude_m"), **kw, "field_seeds": seeds}
+    return out
 
 
 def heldout_ground(seed: int, tile_m: float, textures=None):
@@ -400,8 +469,11 @@ def _slow_gain(t, rel_std, corr_s, rng):
     return np.clip(1.0 + np.interp(t, tc, lfilter([1.0], [1.0, -a], e)), 0.2, 3.0)
 
 
-def simulator_signals(traj, scenario, mask, geometry, seed, ground=None) -> np.ndarray:
-    """(N, 4) detector volts along ``traj`` from the analytic simulator (scenario lighting)."""
+def simulator_signals(
+    traj, scenario, mask, geometry, seed, ground=None, terrain=None
+) -> np.ndarray:
+    """(N, 4) detector volts along ``traj`` from the analytic simulator (scenario lighting),
+    over ``terrain`` (a HeightField, None: flat) with the trajectory's chassis attitude."""
     import torch
 
     from optics.simulator import Electronics, Illumination, finish, simulate
@@ -417,6 +489,8 @@ def simulator_signals(traj, scenario, mask, geometry, seed, ground=None) -> np.n
             geometry,
             illumination=Illumination(**scenario.illumination),
             electronics=Electronics(enabled=False),
+            terrain=terrain,
+            attitude=chassis_attitude(traj),
         )
         t = traj.t_s
         gain = _slow_gain(t, scenario.lighting_change, scenario.lighting_corr_s, rng)
@@ -469,7 +543,7 @@ def evaluate_trajectory(
     """Evaluate one trajectory; writes TUM files and the cached arrays. Returns the record."""
     say = status or (lambda s: None)
     geo = run.geometry
-    traj = make_trajectory(spec, cfg, geo.h_nom_m)
+    traj = make_trajectory(spec, cfg, geo.h_nom_m, geo.mount_offset_m)
     ref = traj.resample(100.0)
     ground = heldout_ground(spec.seed, cfg.mosaic_tile_m, run.test_textures)
     cache = out_dir / "cache"
@@ -485,7 +559,10 @@ def evaluate_trajectory(
             if cfg.signals == "toy":
                 det = toy_signals(traj, spec.scenario, run.mask, geo, spec.seed)
             else:
-                det = simulator_signals(traj, spec.scenario, run.mask, geo, spec.seed, ground)
+                terrain = trajectory_terrain(spec, cfg, geo.h_nom_m)
+                det = simulator_signals(
+                    traj, spec.scenario, run.mask, geo, spec.seed, ground, terrain
+                )
         else:
             det = signal_source(traj, spec.scenario, run.mask, geo, spec.seed)
         say("decoding")
@@ -809,6 +886,7 @@ def run_evaluation(
         "decoder_sha256": run.decoder_sha256,
         "masks_sha256": run.masks_sha256,
         "config": cfg.to_dict(),
+        "terrain": terrain_record(cfg, specs, run.geometry.h_nom_m),
         "ate_default": "aligned" if ATE_ALIGN_DEFAULT else "unaligned",
         "trajectories": records,
         "reused_from_cache": reused,

@@ -78,8 +78,15 @@ def simulate_log(
     settings: SimLogSettings | None = None,
     seed: int = 0,
     name: str = "simulated",
+    terrain=None,
+    attitude=None,
 ) -> RecordingLog:
-    """A :class:`RecordingLog` of ``traj`` over ``ground`` seen through ``mask``."""
+    """A :class:`RecordingLog` of ``traj`` over ``ground`` seen through ``mask``.
+
+    ``terrain``: the ground's shape (:class:`optics.terrain.HeightField`; None: the plane
+    z = 0, and the trajectory's h is then above the datum); ``attitude``: (N, 2) chassis
+    (pitch_rad, roll_rad) at the trajectory's N samples (None: level), interpolated to the
+    simulation rate. Both go to :func:`optics.simulator.simulate` unchanged."""
     import torch
     from scipy.signal import resample_poly
 
@@ -89,6 +96,15 @@ def simulate_log(
     geometry = geometry or SensorGeometry()
     rng = np.random.default_rng(seed)
     sim = traj.resample(s.sim_rate_hz)
+    att = None
+    if attitude is not None:
+        a = np.asarray(attitude, dtype=np.float64)
+        if a.shape != (len(traj.t_s), 2):
+            raise LogError(
+                f"attitude must be (N, 2) pitch_rad, roll_rad at the trajectory's {len(traj.t_s)} "
+                f"samples, got {a.shape}"
+            )
+        att = np.stack([np.interp(sim.t_s, traj.t_s, a[:, i]) for i in range(2)], -1)
     frac = Fraction(s.daq_rate_hz / s.sim_rate_hz).limit_denominator(1000)
     if abs(float(frac) * s.sim_rate_hz - s.daq_rate_hz) > 1e-6 * s.daq_rate_hz:
         raise LogError(
@@ -103,6 +119,8 @@ def simulate_log(
             geometry,
             illumination=Illumination(**s.illumination),
             electronics=Electronics(enabled=False),
+            terrain=terrain,
+            attitude=att,
         )
         optical = res.optical[0].double().numpy()  # (T, 4)
     # band-limited upsampling; the DAQ clock covers the simulated span
