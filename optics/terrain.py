@@ -32,6 +32,10 @@ from .settings import SettingsError, check_range
 
 GAUSSIAN_MODES = 256  # cosines of the spectral synthesis (the scene's mesh uses the same)
 MAX_ATTITUDE_RAD = 0.5  # |pitch|, |roll| bound: every ray of the view still points down
+TAIL_FRACTION = 0.02
+"""The ray caster steps every ray at once (one ``grid_sample`` per step) until at most this
+fraction is unconverged, then only those (flat gathers): 0 keeps every step dense
+(``benchmarks/terrain_prepare.py`` compares the two)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,7 +227,8 @@ class TerrainRaster:
     """Heights and slopes of one height field per window on a regular world grid.
 
     image: (B, 3, ny, nx) float64 channels H, dH/dx, dH/dy at x = x0 + j pitch,
-    y = y0 + i pitch; x0, y0, pitch: (B,) float64.
+    y = y0 + i pitch; x0, y0, pitch: (B,) float64. h_max, h_min: (B,) the highest and
+    lowest node of each window's raster (the ray caster's bracket; made once, here).
     """
 
     image: torch.Tensor
@@ -231,20 +236,64 @@ class TerrainRaster:
     y0: torch.Tensor
     pitch: torch.Tensor
     bounded: bool = True  # raise for points beyond it (an array field: its edge value holds)
+    h_max: torch.Tensor | None = None
+    h_min: torch.Tensor | None = None
 
-    def lookup(self, x: torch.Tensor, y: torch.Tensor, check: bool = True) -> torch.Tensor:
-        """(3, B, ...) bilinear H, H_x, H_y at world points x, y of shape (B, ...); with
-        ``check``, points beyond a bounded raster are refused (else its edge holds)."""
+    def __post_init__(self) -> None:
+        heights = self.image[:, 0].flatten(1)
+        object.__setattr__(self, "h_max", heights.amax(1))
+        object.__setattr__(self, "h_min", heights.amin(1))
+
+    def lookup_flat(
+        self, b: torch.Tensor, x: torch.Tensor, y: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(H, H_x, H_y) bilinear at flat points x, y (N,) of windows b (N,) long, the edge
+        value holding beyond the raster: :meth:`lookup` without its (B, ...) layout, so the
+        ray caster can keep only its unconverged rays (``grid_sample``'s border bilinear)."""
+        ny, nx = self.image.shape[-2:]
+        shared = self.image.stride(0) == 0  # one array field expanded over the windows
+        img = (self.image[0] if shared else self.image).reshape(-1)
+        u = ((x - self.x0[b]) / self.pitch[b]).clamp(0, nx - 1)
+        v = ((y - self.y0[b]) / self.pitch[b]).clamp(0, ny - 1)
+        j = u.floor().clamp(max=nx - 2)
+        i = v.floor().clamp(max=ny - 2)
+        fu, fv = u - j, v - i
+        first = (0 if shared else b * (3 * ny)) + i.long()
+        base = first * nx + j.long()
+        out = []
+        for c in range(3):
+            k = base + c * ny * nx
+            top = torch.lerp(img.take(k), img.take(k + 1), fu)
+            bottom = torch.lerp(img.take(k + nx), img.take(k + nx + 1), fu)
+            out.append(torch.lerp(top, bottom, fv))
+        return out[0], out[1], out[2]
+
+    def _normalised(self, x: torch.Tensor, y: torch.Tensor):
         b = x.shape[0]
         ny, nx = self.image.shape[-2:]
         sh = [b] + [1] * (x.ndim - 1)
         gx = (x - self.x0.view(sh)) * (2.0 / (self.pitch * (nx - 1))).view(sh) - 1.0
         gy = (y - self.y0.view(sh)) * (2.0 / (self.pitch * (ny - 1))).view(sh) - 1.0
-        if check and self.bounded and bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
+        return gx, gy
+
+    def check(self, x: torch.Tensor, y: torch.Tensor) -> None:
+        """Refuse world points x, y (B, ...) beyond a bounded raster."""
+        if not self.bounded:
+            return
+        gx, gy = self._normalised(x, y)
+        if bool((gx.abs() > 1).any() or (gy.abs() > 1).any()):
             raise SettingsError(
                 "a ray meets the ground outside the terrain raster (the footprint is larger "
                 "than the raster's margin: a steeper tilt or terrain than it was made for)"
             )
+
+    def lookup(self, x: torch.Tensor, y: torch.Tensor, check: bool = True) -> torch.Tensor:
+        """(3, B, ...) bilinear H, H_x, H_y at world points x, y of shape (B, ...); with
+        ``check``, points beyond a bounded raster are refused (else its edge holds)."""
+        b = x.shape[0]
+        if check:
+            self.check(x, y)
+        gx, gy = self._normalised(x, y)
         grid = torch.stack([gx, gy], -1).reshape(b, -1, 1, 2).to(self.image.dtype)
         out = F.grid_sample(
             self.image, grid, mode="bilinear", padding_mode="border", align_corners=True
@@ -372,6 +421,8 @@ def intersect_rays(
     bracketed between the heights where the ray passes the raster's highest and lowest
     node (G >= 0 and G <= 0); a Newton step that leaves the bracket is replaced by
     bisection, and after 12 steps every other step bisects, so steep terrain converges too.
+    Every ray is stepped at once until at most ``TAIL_FRACTION`` of them is unconverged;
+    the rest iterate alone (:meth:`TerrainRaster.lookup_flat`), the same iterates.
     Returns (x, y, z, tau, H_x, H_y) at the hit. Where a ray crosses the surface more than
     once (a crest hiding the ground behind it: slopes beyond the rays' |d_z| / |d_xy|,
     >= 1.2 on the own films) the root found need not be the first: such occlusion is not
@@ -381,18 +432,13 @@ def intersect_rays(
     """
     ox, oy, oz = origin
     dx, dy, dz = direction
-    img = raster.image[:, 0].flatten(1)
     sh = [ox.shape[0]] + [1] * (ox.ndim - 1)
-    h_hi, h_lo = img.amax(1).view(sh), img.amin(1).view(sh)
-    lo = (oz - h_hi - 1e-9) / -dz  # G(lo) >= 0: above every node
-    hi = (oz - h_lo + 1e-9) / -dz  # G(hi) <= 0: below every node
+    lo = (oz - raster.h_max.view(sh) - 1e-9) / -dz  # G(lo) >= 0: above every node
+    hi = (oz - raster.h_min.view(sh) + 1e-9) / -dz  # G(hi) <= 0: below every node
     tau = torch.clamp(oz / -dz, lo, hi)  # from the datum z = 0 (the mean ground)
-    for it in range(max_iterations):
-        x, y = ox + tau * dx, oy + tau * dy
-        h, hx, hy = raster.lookup(x, y, check=False)  # an iterate may leave the raster
-        g = oz + tau * dz - h
-        if float(g.abs().max()) < tol_m:
-            break
+
+    def update(it, g, tau, lo, hi, hx, hy, dx, dy, dz):
+        """One safeguarded Newton step (bisection where it leaves the bracket)."""
         above = g > 0
         lo = torch.where(above, tau, lo)
         hi = torch.where(above, hi, tau)
@@ -401,17 +447,76 @@ def intersect_rays(
         inside = (step > lo) & (step < hi) & (dg < 0)
         if it >= 12 and it % 2:  # Newton cycling inside the bracket: bisect every other step
             inside = torch.zeros_like(inside)
-        done = g.abs() < tol_m  # converged rays stay where they are
-        tau = torch.where(done, tau, torch.where(inside, step, 0.5 * (lo + hi)))
+        return tau, lo, hi, torch.where(inside, step, 0.5 * (lo + hi))
+
+    # dense steps over every ray while many are unconverged; then only the stragglers (some
+    # 0.5 % after 4 steps at 1 mm r.m.s., a long tail at 8 mm), flat: rays are independent
+    # and a converged ray keeps its tau, so this changes no ray's iterates
+    tail = None
+    for it in range(max_iterations):
+        x, y = ox + tau * dx, oy + tau * dy
+        h, hx, hy = raster.lookup(x, y, check=False)  # an iterate may leave the raster
+        g = oz + tau * dz - h
+        open_ = g.abs() >= tol_m
+        n_open = int(open_.sum())
+        if n_open == 0:
+            break
+        if n_open <= TAIL_FRACTION * g.numel():
+            tail = it
+            break
+        _, lo, hi, new = update(it, g, tau, lo, hi, hx, hy, dx, dy, dz)
+        tau = torch.where(open_, new, tau)  # converged rays stay where they are
     else:
         raise SettingsError(
             f"ray-terrain intersection did not converge: residual {float(g.abs().max())!r} m "
             f"after {max_iterations} iterations"
         )
+    if tail is not None:
+        full = tau.shape
+        tau, hx, hy = tau.clone(), hx.clone(), hy.clone()
+        idx = open_.reshape(-1).nonzero()[:, 0]
+        bw = torch.arange(full[0], device=tau.device).view(sh).expand(full).reshape(-1)
+
+        def pick(v):
+            return v.expand(full).reshape(-1)[idx]
+
+        b = bw[idx]
+        t, lo_, hi_, g_ = pick(tau), pick(lo), pick(hi), pick(g)
+        hx_, hy_ = pick(hx), pick(hy)
+        o = [pick(c) for c in origin]
+        d = [pick(c) for c in direction]
+        it = tail
+        while True:
+            _, lo_, hi_, t = update(it, g_, t, lo_, hi_, hx_, hy_, *d)
+            it += 1
+            if it >= max_iterations:
+                raise SettingsError(
+                    f"ray-terrain intersection did not converge: residual "
+                    f"{float(g_.abs().max())!r} m after {max_iterations} iterations "
+                    f"({idx.numel()} rays)"
+                )
+            h_, hx_, hy_ = raster.lookup_flat(b, o[0] + t * d[0], o[1] + t * d[1])
+            g_ = o[2] + t * d[2] - h_
+            done = g_.abs() < tol_m
+            if bool(done.any()):
+                fin = idx[done]
+                tau.view(-1)[fin], hx.view(-1)[fin], hy.view(-1)[fin] = (
+                    t[done],
+                    hx_[done],
+                    hy_[done],
+                )
+                keep = ~done
+                if not bool(keep.any()):
+                    break
+                idx, b, t, lo_, hi_, g_, hx_, hy_ = (
+                    v[keep] for v in (idx, b, t, lo_, hi_, g_, hx_, hy_)
+                )
+                o = [c[keep] for c in o]
+                d = [c[keep] for c in d]
     if bool((tau <= 0).any()):
         raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
     x, y = ox + tau * dx, oy + tau * dy
-    raster.lookup(x, y)  # the hits themselves must lie on the raster
+    raster.check(x, y)  # the hits themselves must lie on the raster
     return x, y, oz + tau * dz, tau, hx, hy
 
 

@@ -355,3 +355,39 @@ def test_chassis_on_an_inclined_plane(yaw):
     shape = ground_shape(field, att, poses, centres, 0.05)
     assert as_attitude(att, (1, 2), "cpu").shape == (1, 2, 2)
     np.testing.assert_allclose(clearance_m(shape, poses, centres).numpy(), 0.06, atol=1e-9)
+
+
+def test_flat_lookup_and_the_straggler_tail_match_grid_sample_and_dense_steps(monkeypatch):
+    """The ray caster's flat gathers = grid_sample's border bilinear (inside and beyond the
+    raster), and casting with the tail of stragglers iterated alone lands every ray where
+    the all-dense caster does, on the surface to the tolerance."""
+    import optics.terrain as T
+
+    field = HeightField.gaussian(8e-3, 0.05, seed=3)
+    centres = torch.tensor([[[0.0, 0.0], [0.02, 0.01]], [[0.3, -0.2], [0.31, -0.2]]])
+    raster = T.rasterise_terrain([field, field], centres.double(), 0.06)
+    gen = torch.Generator().manual_seed(0)
+    x = centres[:, :1, 0].double() + 0.1 * (
+        torch.rand(2, 500, generator=gen, dtype=torch.float64) - 0.5
+    )
+    y = centres[:, :1, 1].double() + 0.1 * (
+        torch.rand(2, 500, generator=gen, dtype=torch.float64) - 0.5
+    )
+    ref = raster.lookup(x, y, check=False)
+    b = torch.arange(2).view(2, 1).expand(2, 500).reshape(-1)
+    flat = raster.lookup_flat(b, x.reshape(-1), y.reshape(-1))
+    for c in range(3):
+        torch.testing.assert_close(flat[c].view(2, 500), ref[c], rtol=0, atol=1e-12)
+    # rays from 6 cm up over the 8 mm field, tilted 0.3 rad: a long tail of slow rays
+    u = torch.linspace(-0.4, 0.4, 41, dtype=torch.float64)
+    dxy = torch.stack(torch.meshgrid(u, u, indexing="ij"), 0).reshape(2, 1, -1)
+    origin = [centres[:, :1, 0].double(), centres[:, :1, 1].double(), torch.full((2, 1), 0.06)]
+    origin = [o.expand(2, dxy.shape[-1]).double() for o in origin]
+    direction = [dxy[0].expand(2, -1) + 0.3, dxy[1].expand(2, -1), torch.full_like(origin[0], -1.0)]
+    hits = T.intersect_rays(raster, origin, direction)
+    monkeypatch.setattr(T, "TAIL_FRACTION", 0.0)
+    dense = T.intersect_rays(raster, origin, direction)
+    for a, d in zip(hits, dense):
+        torch.testing.assert_close(a, d, rtol=0, atol=1e-8)
+    h = raster.lookup(hits[0], hits[1])[0]
+    assert float((hits[2] - h).abs().max()) < 1e-9
