@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from optics.cliargs import nonnegative_int, positive_float, positive_int
+from optics.cliargs import nonnegative_float, nonnegative_int, positive_float, positive_int
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -81,6 +81,19 @@ def register(subparsers) -> None:
         default="simulator",
         help="detector signals: the optics simulator, or ideal quadrature (tests)",
     )
+    p.add_argument(
+        "--outdoor-terrain-amplitude-m",
+        type=nonnegative_float,
+        default=None,
+        help="r.m.s. height of the outdoor runs' undulating ground, m, <= 0.01 (0: flat; "
+        "default 1e-3; indoor runs are flat)",
+    )
+    p.add_argument(
+        "--outdoor-terrain-wavelength-m",
+        type=positive_float,
+        default=None,
+        help="correlation wavelength of the outdoor ground, m (default 0.05)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="torch device for the decoder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -102,6 +115,8 @@ def run_evaluate(args) -> int:
         n_flow=args.n_flow,
         seed=args.seed,
         signals=args.signals,
+        outdoor_terrain_amplitude_m=args.outdoor_terrain_amplitude_m,
+        outdoor_terrain_wavelength_m=args.outdoor_terrain_wavelength_m,
     )
     run = resolve_run(args.run, device=args.device)
     summary = run_evaluation(cfg, run, args.out, progress=not args.no_progress)

@@ -140,3 +140,39 @@ def test_a_log_without_reference_and_a_missing_log(sim_log, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "recording log not found" in err and str(missing) in err
     assert "Traceback" not in err
+
+
+def test_simulate_log_passes_terrain_and_attitude_to_the_simulator():
+    """A log over a field with a pitching chassis: its detectors are optics.simulate's at
+    the attitude interpolated to the simulation rate (here the trajectory's own 1 kHz),
+    times the gain, and an attitude of the wrong shape is refused, naming it."""
+    import torch
+
+    from odometry.logs import LogError
+    from optics.simulator import simulate
+    from optics.terrain import HeightField
+
+    t = np.arange(0, 0.06, 1e-3)
+    traj = integrate_unicycle(t, 0.2 + 0 * t, 0 * t, h_m=0.06)
+    field = HeightField.gaussian(1e-3, 0.05, seed=2)
+    att = np.stack([0.03 * np.sin(2 * np.pi * 5 * t), 0.01 + 0 * t], 1)
+    s = SimLogSettings(flicker=0.0, static_s=0.0, electronics=Electronics(enabled=False))
+    tex, mask = builtin_texture("gravel"), Mask(learnable=False)
+    log = simulate_log(traj, tex, mask, settings=s, terrain=field, attitude=att)
+    with torch.no_grad():
+        ref = (
+            simulate(
+                traj, tex, mask, electronics=Electronics(enabled=False), terrain=field, attitude=att
+            )
+            .optical[0]
+            .double()
+            .numpy()
+        )
+        level = simulate(traj, tex, mask, electronics=Electronics(enabled=False)).optical[0]
+    # the DAQ sample next to each simulated one (within 24 us), over the gain's volts
+    idx = np.searchsorted(log.t_s, t[10:-10])
+    ratio = log.detectors_v[idx] / ref[10:-10]
+    assert ratio.std() < 1e-3 * ratio.mean()
+    assert np.abs(level.double().numpy() - ref).max() > 1e-2 * np.abs(ref).max()
+    with pytest.raises(LogError, match=r"attitude must be \(N, 2\).*60 samples, got \(3, 2\)"):
+        simulate_log(traj, tex, mask, settings=s, attitude=np.zeros((3, 2)))

@@ -45,6 +45,12 @@ def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
     flow = recs["indoor_00"]["flow"]
     assert flow["16"]["measurements_per_s"] == 16 * 16 * 30 and flow["ours"]["rate_hz"] == 15
     assert recs["outdoor_00"]["flow"] == {}
+    # the ground of each environment, recorded: indoor flat, outdoor its seeded field
+    terr = s["terrain"]
+    assert terr["indoor"]["flat"] and terr["indoor"]["field_seeds"] == {"indoor_00": None}
+    assert not terr["outdoor"]["flat"]
+    assert terr["outdoor"]["terrain_amplitude_m"] == cfg.outdoor_terrain_amplitude_m
+    assert isinstance(terr["outdoor"]["field_seeds"]["outdoor_00"], int)
     # every estimate as TUM, on the reference's timestamps
     tdir = tmp_path / "ev" / "tum" / "indoor_00"
     names = {p.name for p in tdir.glob("*.tum")}
@@ -138,11 +144,14 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
             "8",
             "--flow-segment-s",
             "1",
+            "--outdoor-terrain-amplitude-m",
+            "0",  # flat: rays cast onto the terrain made this test 87 s instead of 14 s
             "--no-progress",
         ]
     )
     assert args.func(args) == 0
     s = json.loads((out / "summary.json").read_text())
+    assert s["terrain"]["outdoor"]["flat"] and s["config"]["outdoor_terrain_amplitude_m"] == 0
     assert [r["environment"] for r in s["trajectories"]] == ["indoor", "outdoor"]
     assert s["config"]["signals"] == "simulator"
     for rec in s["trajectories"]:
@@ -196,3 +205,64 @@ def test_from_scale_splits_trajectories_7_to_5_and_overrides_the_gate():
     c = EvalConfig.from_scale("tiny", max_sigma_m_s=0.2, median_kernel=5)
     assert (c.gate.max_sigma_m_s, c.gate.median_kernel) == (0.2, 5)
     assert c.gate == dataclasses.replace(base.gate, max_sigma_m_s=0.2, median_kernel=5)
+
+
+def _head(traj, n):
+    """The first n samples of a trajectory, extra columns included."""
+    from optics.trajectory import Trajectory
+
+    cols = [a[:n] for a in (traj.t_s, traj.x_m, traj.y_m, traj.yaw_rad, traj.h_m)]
+    return Trajectory(*cols, {k: v[:n] for k, v in traj.extra.items()}, traj.source)
+
+
+def test_outdoor_runs_rest_on_their_terrain_and_indoor_runs_on_flat_ground():
+    from codesign.synth import SynthSettings, chassis_attitude
+    from optics.masks import FIXED_GABOR, Mask
+    from optics.terrain import chassis_on_terrain
+
+    cfg = _cfg(duration_s=1.5)
+    specs = {s.scenario.environment: s for s in ev.suite(cfg)}
+    h = 0.06
+    indoor = ev.make_trajectory(specs["indoor"], cfg, h)
+    assert chassis_attitude(indoor) is None
+    assert ev.trajectory_terrain(specs["indoor"], cfg, h) is None
+    outdoor = ev.make_trajectory(specs["outdoor"], cfg, h)
+    field = ev.trajectory_terrain(specs["outdoor"], cfg, h)
+    assert (field.amplitude_m, field.wavelength_m) == (1e-3, 0.05)
+    att = chassis_attitude(outdoor)
+    s = SynthSettings()
+    _, ref = chassis_on_terrain(
+        field, outdoor.x_m, outdoor.y_m, outdoor.yaw_rad, h, 0.0, s.wheelbase_m, s.track_m
+    )
+    np.testing.assert_allclose(att, ref, atol=1e-12)  # pitch and roll from the wheels
+    # the static start rests at the first pose: its attitude held, its speeds zero
+    n0 = int(round(specs["outdoor"].scenario.static_s * 1000))
+    assert np.array_equal(att[:n0], np.broadcast_to(att[n0], (n0, 2)))
+    assert not outdoor.extra["v_fwd"][:n0].any()
+    # the simulated outdoor signals see that ground (120 samples: the rays cost)
+    mask, geo = Mask(FIXED_GABOR), ev.SensorGeometry()
+    short = _head(outdoor, 120)
+    ground = ev.heldout_ground(1, 1.0)
+    sc = dataclasses.replace(specs["outdoor"].scenario, lighting_change=0.0)
+    on = ev.simulator_signals(short, sc, mask, geo, 3, ground, field)
+    flat = ev.simulator_signals(
+        _head(
+            ev.make_trajectory(
+                specs["outdoor"], dataclasses.replace(cfg, outdoor_terrain_amplitude_m=0.0), h
+            ),
+            120,
+        ),
+        sc,
+        mask,
+        geo,
+        3,
+        ground,
+    )
+    assert np.abs(on - flat).max() > 10 * 175e-6  # far beyond the read noise
+    # no terrain: the outdoor run is the flat one
+    flat_cfg = dataclasses.replace(cfg, outdoor_terrain_amplitude_m=0.0)
+    assert chassis_attitude(ev.make_trajectory(specs["outdoor"], flat_cfg, h)) is None
+    with pytest.raises(ev.EvaluationError, match=r"terrain_amplitude_m must lie in .*-0.001"):
+        _cfg(outdoor_terrain_amplitude_m=-1e-3)
+    with pytest.raises(ev.EvaluationError, match=r"slope"):
+        _cfg(outdoor_terrain_amplitude_m=0.01, outdoor_terrain_wavelength_m=0.01)

@@ -1,0 +1,86 @@
+"""What undulating ground costs the training data: fast-path preparation per window, planar
+against terrain (``[synth] terrain_amplitude_m``), the same windows in the same run.
+
+The windows are the config's own (``codesign.data.build_dataset``, validation split): the
+same motion, textures and mosaics flat and on the terrain, where the chassis rests on
+each trajectory's field (pitch, roll from the wheel contacts). Timed: ``prepare_windows``
+(min of ``--repeats``), per window, for
+
+* planar: the flat config (the planar code path);
+* terrain: rays cast onto the height field (``optics.terrain``'s caster as shipped);
+* terrain, dense steps: the same with ``optics.terrain.TAIL_FRACTION = 0`` (every ray
+  stepped until all have converged: the caster before the stragglers were split off).
+
+Preparation is paid once per window per data set (training reuses it every epoch), so the
+last line projects the config's whole data set (train + val + test windows).
+
+    PYTHONPATH=. python benchmarks/terrain_prepare.py [--config quick] [--windows 4]
+        [--amplitude-m 1e-3] [--wavelength-m 0.05] [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import torch
+
+import optics.terrain as T
+from codesign import data as D
+from codesign.config import load_config
+from optics.masks import FIXED_GABOR, Mask
+
+
+def timed(windows, mask, cfg, repeats: int) -> float:
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            D.prepare_windows(windows, mask, cfg)
+        best = min(best, time.perf_counter() - t0)
+    return best / len(windows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default="quick")
+    ap.add_argument("--windows", type=int, default=4)
+    ap.add_argument("--amplitude-m", type=float, default=1e-3)
+    ap.add_argument("--wavelength-m", type=float, default=0.05)
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    cfg = load_config(args.config).resolved()
+    d = cfg.data  # the data set the projection is for
+    cfg = cfg.with_section("data", n_val_windows=args.windows)
+    tcfg = cfg.with_section(
+        "synth", terrain_amplitude_m=args.amplitude_m, terrain_wavelength_m=args.wavelength_m
+    )
+    flat = D.build_dataset(cfg, splits=("val",)).windows["val"]
+    shaped = D.build_dataset(tcfg, splits=("val",)).windows["val"]
+    mask = Mask(FIXED_GABOR)
+    secs = {"planar": timed(flat, mask, cfg, args.repeats)}
+    secs["terrain"] = timed(shaped, mask, tcfg, args.repeats)
+    tail = T.TAIL_FRACTION
+    T.TAIL_FRACTION = 0.0
+    try:
+        secs["terrain, dense steps"] = timed(shaped, mask, tcfg, args.repeats)
+    finally:
+        T.TAIL_FRACTION = tail
+    steps = cfg.data.window_samples
+    print(
+        f"config {args.config!r}: {len(flat)} windows of {steps} steps, fast_resolution "
+        f"{cfg.optics.fast_resolution}; terrain {args.amplitude_m:g} m r.m.s., "
+        f"{args.wavelength_m:g} m wavelength; min of {args.repeats}"
+    )
+    for name, s in secs.items():
+        print(f"{name:>21}: {s:7.3f} s per window ({s / secs['planar']:6.2f}x planar)")
+    n = d.n_train_windows + d.n_val_windows + d.n_test_windows
+    print(
+        f"whole data set ({n} windows): planar {n * secs['planar'] / 60:.1f} min, terrain "
+        f"{n * secs['terrain'] / 60:.1f} min"
+    )
+
+
+if __name__ == "__main__":
+    main()
