@@ -292,6 +292,15 @@ class Config:
     def __post_init__(self) -> None:
         if self.decoder not in DECODERS:
             raise ConfigError(f"decoder must be one of {list(DECODERS)}, got {self.decoder!r}")
+        if self.data.source != "synth" and self.synth.shaped:
+            s = self.synth
+            raise ConfigError(
+                "[synth] terrain_amplitude_m, pitch_vibration_rad and roll_vibration_rad "
+                "shape synthetic trajectories only ([data] source = 'synth'); got source "
+                f"{self.data.source!r} with terrain_amplitude_m = {s.terrain_amplitude_m!r}, "
+                f"pitch_vibration_rad = {s.pitch_vibration_rad!r}, roll_vibration_rad = "
+                f"{s.roll_vibration_rad!r}"
+            )
 
     def replace(self, **kw) -> Config:
         return dataclasses.replace(self, **kw)

@@ -177,3 +177,12 @@ def test_terrain_settings_are_validated_at_the_config(key, value, match):
 def test_too_steep_terrain_is_refused_with_both_values():
     with pytest.raises(ConfigError, match=r"slope .* = 1.26 .*0.01.*0.05"):
         loads_config("[synth]\nterrain_amplitude_m = 0.01\nterrain_wavelength_m = 0.05\n")
+
+
+def test_terrain_with_recorded_trajectories_is_refused():
+    text = (
+        "[data]\nsource = 'tartanground'\ntartanground_root = '/x'\n"
+        "[synth]\nterrain_amplitude_m = 0.001\n"
+    )
+    with pytest.raises(ConfigError, match=r"synthetic trajectories only.*'tartanground'.*0.001"):
+        loads_config(text)
