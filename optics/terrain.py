@@ -650,6 +650,124 @@ def _full_solve(raster, origin, direction, rays, values, tol_m):
     )
 
 
+class _CellRays:
+    """Flat rays in one raster's cell coordinates, u = (x - x0) / pitch = u0 + tau u_d (and
+    v): G and its exact derivative on the bilinear surface from one fetch of the cell's
+    four height nodes (autograd-capable in the rays, not in the raster)."""
+
+    def __init__(self, raster: TerrainRaster, b, o, d):
+        ny, nx = raster.image.shape[-2:]
+        self.nx, self.ny = nx, ny
+        shared = raster.image.stride(0) == 0
+        self.flat = (raster.image[:1] if shared else raster.image).reshape(-1)
+        p = raster.pitch[b]
+        self.u0, self.v0 = (o[0] - raster.x0[b]) / p, (o[1] - raster.y0[b]) / p
+        self.ud, self.vd = d[0] / p, d[1] / p
+        self.oz, self.dz = o[2], d[2]
+        self.base = None if shared else (b * (3 * ny * nx)).to(o[0].dtype)
+        self.corners = torch.tensor([0, 1, nx, nx + 1], device=b.device)[:, None]
+
+    def keep(self, m: torch.Tensor) -> None:
+        names = ("u0", "v0", "ud", "vd", "oz", "dz") + (() if self.base is None else ("base",))
+        for k in names:
+            setattr(self, k, getattr(self, k)[m])
+
+    def residual(self, tau: torch.Tensor):
+        """G(tau) = o_z + tau d_z - H and dG/dtau on the bilinear surface (the edge value
+        holding beyond the raster, no slope across it: ``grid_sample``'s border)."""
+        nx, ny = self.nx, self.ny
+        u, v = self.u0 + tau * self.ud, self.v0 + tau * self.vd
+        uc, vc = u.clamp(0, nx - 1), v.clamp(0, ny - 1)
+        j = uc.detach().floor().clamp_(max=nx - 2)
+        i = vc.detach().floor().clamp_(max=ny - 2)
+        fu, fv = uc - j, vc - i
+        k = i * nx + j if self.base is None else i * nx + j + self.base
+        k = (k.long()[None] + self.corners).view(-1)
+        z = self.flat.index_select(0, k).view(4, -1)  # z00, z01, z10, z11
+        a, b = z[1] - z[0], z[3] - z[2]
+        top = z[0] + fu * a
+        dv = z[2] + fu * b - top
+        g = self.oz + tau * self.dz - (top + fv * dv)
+        du = (a + fv * (b - a)) * (uc == u)  # no slope where clamped
+        return g, self.dz - du * self.ud - dv * (vc == v) * self.vd
+
+
+def _solve_cells(raster, b, o, d, tau, lo, hi, tol_m, max_iterations):
+    """Safeguarded Newton (:func:`intersect_rays`'s bracket and bisection) on flat rays of
+    windows ``b`` from ``tau``, with G's exact derivative on the bilinear surface
+    (:class:`_CellRays`): quadratic convergence inside a cell. Returns (tau, converged)."""
+    rays = _CellRays(raster, b, o, d)
+    out = tau
+    ok = torch.zeros_like(tau, dtype=torch.bool)
+    idx = None  # None: every ray still iterating, in order (dense while many are open)
+    t = tau
+    for it in range(max_iterations):
+        g, dg = rays.residual(t)
+        open_ = g.abs() >= tol_m
+        n_open = int(open_.sum())
+        if idx is None and n_open > 0.5 * t.numel():
+            above = g > 0
+            lo, hi = torch.where(above, t, lo), torch.where(above, hi, t)
+        else:
+            if idx is None:
+                out, ok = t.clone(), ~open_
+                idx = open_.nonzero()[:, 0]
+            else:
+                fin = idx[~open_]
+                out[fin], ok[fin] = t[~open_], True
+                idx = idx[open_]
+            if n_open == 0:
+                break
+            t, lo, hi, g, dg = (v[open_] for v in (t, lo, hi, g, dg))
+            rays.keep(open_)
+            above = g > 0
+            lo, hi = torch.where(above, t, lo), torch.where(above, hi, t)
+        step = t - g / torch.where(dg < 0, dg, -1.0)
+        inside = (step > lo) & (step < hi) & (dg < 0)
+        if it >= 12 and it % 2:  # Newton cycling across cell edges: bisect every other step
+            inside = torch.zeros_like(inside)
+        new = torch.where(inside, step, 0.5 * (lo + hi))
+        t = torch.where(open_, new, t) if idx is None else new
+    return (out, ok) if idx is not None else (t, torch.zeros_like(ok))
+
+
+def intersect_rays_cells(
+    raster: TerrainRaster,
+    origin: Sequence[torch.Tensor],
+    direction: Sequence[torch.Tensor],
+    tol_m: float = 1e-9,
+) -> tuple[torch.Tensor, ...]:
+    """:func:`intersect_rays`'s hits (the same roots, to ``tol_m``) by Newton with G's exact
+    bilinear derivative from one cell fetch of heights (:func:`_solve_cells`), for rays
+    (B, ...) whose root is provably unique (:data:`UNIQUE_MARGIN`): there any iterate
+    with |G| < tol_m is that root. The other rays, and any not converged (never seen),
+    take :func:`intersect_rays`'s own iteration. H_x, H_y at the hits: one lookup of the
+    raster's slope channels, as :func:`intersect_rays`. Gradients flow through the iterates."""
+    full = torch.broadcast_shapes(*(c.shape for c in (*origin, *direction)))
+    bsz = full[0]
+    o = [c.expand(full) for c in origin]
+    d = [c.expand(full) for c in direction]
+    sh = (bsz,) + (1,) * (len(full) - 1)
+    with torch.no_grad():
+        r_xy = torch.sqrt(d[0] * d[0] + d[1] * d[1])
+        unique = raster.slope_bound.view(sh) * r_xy <= UNIQUE_MARGIN * -d[2]
+    lo = (o[2] - raster.h_max.view(sh) - 1e-9) / -d[2]
+    hi = (o[2] - raster.h_min.view(sh) + 1e-9) / -d[2]
+    tau0 = torch.clamp(o[2] / -d[2], lo, hi)
+    b = torch.arange(bsz, device=tau0.device).view(sh).expand(full).reshape(-1)
+    flat = [c.reshape(-1) for c in (*o, *d, tau0, lo, hi)]
+    tau, ok = _solve_cells(raster, b, flat[:3], flat[3:6], *flat[6:], tol_m, 100)
+    tau = tau.view(full)
+    rest = ~(ok.view(full) & unique)
+    if bool(rest.any()):
+        tau = _full_solve(raster, o, d, rest, (tau,), tol_m)[0]
+    if bool((tau <= 0).any()):
+        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
+    x, y = o[0] + tau * d[0], o[1] + tau * d[1]
+    _, hx, hy = raster.lookup(x, y)  # refuses hits beyond the raster
+    return x, y, o[2] + tau * d[2], tau, hx, hy
+
+
 def intersect_plane(
     point: Sequence[torch.Tensor],
     slope: Sequence[torch.Tensor],
