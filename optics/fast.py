@@ -397,8 +397,7 @@ def _shaped_samples(shape, poses, h, sl, centres, raster, g, geometry, illuminat
     for qx, qy in geometry.photodiode_xy_m.tolist():
         lx = g[None, None, None, :] - qx / sc
         ly = g[None, None, :, None] - qy / sc
-        light = not illumination.uniform
-        wx, wy, pc, nc = cast_view(shape, rot, o3, (qx, qy), f, lx, ly, light, warm=True)
+        wx, wy, pc, nc = cast_view(shape, rot, o3, (qx, qy), f, lx, ly, not illumination.uniform)
         s = sample_points(raster, wx, wy)
         if not illumination.uniform:
             s = s * illumination.irradiance_at(pc, nc, geometry).float()

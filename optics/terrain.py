@@ -36,18 +36,6 @@ TAIL_FRACTION = 0.02
 """The ray caster steps every ray at once (one ``grid_sample`` per step) until at most this
 fraction is unconverged, then only those (flat gathers): 0 keeps every step dense
 (``benchmarks/terrain_prepare.py`` compares the two)."""
-ANCHOR_EVERY = 8
-""":func:`intersect_rays_warm` solves every ray from scratch only at every this many time
-steps (and the last), and starts the steps between from the anchors' interpolated solution:
-the rays of consecutive steps move by ~ v dt (0.4 mm at 0.4 m/s), a small fraction of the
-field's wavelength (``benchmarks/terrain_prepare.py`` compares it with the full solve)."""
-WARM_ITERATIONS = 8  # a warm-started ray not converged after this many steps is solved anew
-UNIQUE_MARGIN = 0.95
-"""A ray is warm-started only where its root is provably the only one: the bilinear
-surface's slope is at most S (:attr:`TerrainRaster.slope_bound`), so
-G'(tau) <= d_z + S |d_xy| < 0 once S |d_xy| <= UNIQUE_MARGIN |d_z|: G strictly decreasing,
-any iterate with |G| < tol_m is within tol_m / |G'| of the full solve's root. Other rays
-(steep ground under oblique rays) take :func:`intersect_rays`."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,9 +229,6 @@ class TerrainRaster:
     image: (B, 3, ny, nx) float64 channels H, dH/dx, dH/dy at x = x0 + j pitch,
     y = y0 + i pitch; x0, y0, pitch: (B,) float64. h_max, h_min: (B,) the highest and
     lowest node of each window's raster (the ray caster's bracket; made once, here).
-    slope_bound: (B,) S = max over cells of sqrt(dz_x^2 + dz_y^2) / pitch, dz_x (dz_y) the
-    cell's larger x (y) node difference: no slope of the bilinear surface exceeds it (a
-    cell's dH/dx is a weighted mean of its two x-differences / pitch).
     """
 
     image: torch.Tensor
@@ -253,19 +238,11 @@ class TerrainRaster:
     bounded: bool = True  # raise for points beyond it (an array field: its edge value holds)
     h_max: torch.Tensor | None = None
     h_min: torch.Tensor | None = None
-    slope_bound: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         heights = self.image[:, 0].flatten(1)
         object.__setattr__(self, "h_max", heights.amax(1))
         object.__setattr__(self, "h_min", heights.amin(1))
-        z = self.image[:1, 0] if self.image.stride(0) == 0 else self.image[:, 0]
-        ax = (z[:, :, 1:] - z[:, :, :-1]).abs()
-        ay = (z[:, 1:] - z[:, :-1]).abs()
-        cx = torch.maximum(ax[:, 1:], ax[:, :-1])  # per cell: its larger x-difference
-        cy = torch.maximum(ay[:, :, 1:], ay[:, :, :-1])
-        bound = torch.sqrt(cx * cx + cy * cy).flatten(1).amax(1)
-        object.__setattr__(self, "slope_bound", bound.expand(self.image.shape[0]) / self.pitch)
 
     def lookup_flat(
         self, b: torch.Tensor, x: torch.Tensor, y: torch.Tensor
@@ -453,29 +430,12 @@ def intersect_rays(
     :class:`SettingsError` when a ray has not converged to ``tol_m`` or meets the ground
     behind its origin.
     """
-    tau, hx, hy, _ = _solve(raster, origin, direction, tol_m, max_iterations)
-    ox, oy, oz = origin
-    dx, dy, dz = direction
-    if bool((tau <= 0).any()):
-        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
-    x, y = ox + tau * dx, oy + tau * dy
-    raster.check(x, y)  # the hits themselves must lie on the raster
-    return x, y, oz + tau * dz, tau, hx, hy
-
-
-def _solve(raster, origin, direction, tol_m, max_iterations, start=None, strict=True):
-    """:func:`intersect_rays`'s iteration: (tau, H_x, H_y, failed). From the datum, or
-    from ``start`` (clamped into the bracket); ``strict``: raise where a ray has not
-    converged in ``max_iterations``, else mark it in ``failed`` (None: every ray converged;
-    a failed ray's values are meaningless)."""
     ox, oy, oz = origin
     dx, dy, dz = direction
     sh = [ox.shape[0]] + [1] * (ox.ndim - 1)
     lo = (oz - raster.h_max.view(sh) - 1e-9) / -dz  # G(lo) >= 0: above every node
     hi = (oz - raster.h_min.view(sh) + 1e-9) / -dz  # G(hi) <= 0: below every node
-    tau = oz / -dz if start is None else start  # default: from the datum z = 0
-    tau = torch.clamp(tau, lo, hi)
-    failed = None
+    tau = torch.clamp(oz / -dz, lo, hi)  # from the datum z = 0 (the mean ground)
 
     def update(it, g, tau, lo, hi, hx, hy, dx, dy, dz):
         """One safeguarded Newton step (bisection where it leaves the bracket)."""
@@ -507,12 +467,10 @@ def _solve(raster, origin, direction, tol_m, max_iterations, start=None, strict=
         _, lo, hi, new = update(it, g, tau, lo, hi, hx, hy, dx, dy, dz)
         tau = torch.where(open_, new, tau)  # converged rays stay where they are
     else:
-        if strict:
-            raise SettingsError(
-                f"ray-terrain intersection did not converge: residual "
-                f"{float(g.abs().max())!r} m after {max_iterations} iterations"
-            )
-        failed = open_.expand(tau.shape)
+        raise SettingsError(
+            f"ray-terrain intersection did not converge: residual {float(g.abs().max())!r} m "
+            f"after {max_iterations} iterations"
+        )
     if tail is not None:
         full = tau.shape
         tau, hx, hy = tau.clone(), hx.clone(), hy.clone()
@@ -532,15 +490,11 @@ def _solve(raster, origin, direction, tol_m, max_iterations, start=None, strict=
             _, lo_, hi_, t = update(it, g_, t, lo_, hi_, hx_, hy_, *d)
             it += 1
             if it >= max_iterations:
-                if strict:
-                    raise SettingsError(
-                        f"ray-terrain intersection did not converge: residual "
-                        f"{float(g_.abs().max())!r} m after {max_iterations} iterations "
-                        f"({idx.numel()} rays)"
-                    )
-                failed = torch.zeros(full, dtype=torch.bool, device=tau.device)
-                failed.view(-1)[idx] = True
-                break
+                raise SettingsError(
+                    f"ray-terrain intersection did not converge: residual "
+                    f"{float(g_.abs().max())!r} m after {max_iterations} iterations "
+                    f"({idx.numel()} rays)"
+                )
             h_, hx_, hy_ = raster.lookup_flat(b, o[0] + t * d[0], o[1] + t * d[1])
             g_ = o[2] + t * d[2] - h_
             done = g_.abs() < tol_m
@@ -559,213 +513,11 @@ def _solve(raster, origin, direction, tol_m, max_iterations, start=None, strict=
                 )
                 o = [c[keep] for c in o]
                 d = [c[keep] for c in d]
-    return tau, hx, hy, failed
-
-
-def intersect_rays_warm(
-    raster: TerrainRaster,
-    origin: Sequence[torch.Tensor],
-    direction: Sequence[torch.Tensor],
-    tol_m: float = 1e-9,
-    anchor_every: int | None = None,
-) -> tuple[torch.Tensor, ...]:
-    """:func:`intersect_rays` for rays (B, t, ...) of t consecutive time steps, warm-started.
-
-    Every ``anchor_every``-th step (default :data:`ANCHOR_EVERY`) and the last are solved in
-    full; each step between starts its iteration (the same safeguarded Newton, to the same
-    |G| < ``tol_m``) from tau interpolated linearly in time between its anchors instead of
-    from the datum. Only rays whose root is provably unique (:data:`UNIQUE_MARGIN`) are
-    warm-started (the others start from the datum: the full solve's iterates); any ray not
-    converged in :data:`WARM_ITERATIONS` steps (a pose jump) is solved anew in full. So
-    every hit is the full solve's root to the tolerance; gradients flow through the
-    iterates, as in :func:`intersect_rays`. Returns (x, y, z, tau, H_x, H_y)."""
-    full = torch.broadcast_shapes(*(c.shape for c in (*origin, *direction)))
-    bsz, t_len = full[:2]
-    every = ANCHOR_EVERY if anchor_every is None else int(anchor_every)
-    if every < 1:
-        raise SettingsError(f"anchor_every must be >= 1, got {every!r}")
-    dev = origin[0].device
-    anchors = torch.tensor(sorted({*range(0, t_len, every), t_len - 1}), device=dev)
-    is_anchor = torch.zeros(t_len, dtype=torch.bool, device=dev)
-    is_anchor[anchors] = True
-    between = (~is_anchor).nonzero()[:, 0]
-    if between.numel() == 0:
-        return intersect_rays(raster, origin, direction, tol_m)
-    o = [c.expand(full) for c in origin]
-    d = [c.expand(full) for c in direction]
-
-    def at(steps, vs):
-        return [v.index_select(1, steps) for v in vs]
-
-    ta, hxa, hya, _ = _solve(raster, at(anchors, o), at(anchors, d), tol_m, 100)
-    right = torch.searchsorted(anchors, between)
-    w = ((between - anchors[right - 1]) / (anchors[right] - anchors[right - 1])).to(ta.dtype)
-    w = w.view(1, -1, *[1] * (len(full) - 2))
-    guess = torch.lerp(ta.index_select(1, right - 1), ta.index_select(1, right), w)
-    ob, db = at(between, o), at(between, d)
-    with torch.no_grad():
-        sh = (bsz,) + (1,) * (len(full) - 1)
-        r_xy = torch.sqrt(db[0] * db[0] + db[1] * db[1])
-        unique = raster.slope_bound.view(sh) * r_xy <= UNIQUE_MARGIN * -db[2]
-    start = torch.where(unique, guess, ob[2] / -db[2])
-    tb, hxb, hyb, failed = _solve(raster, ob, db, tol_m, WARM_ITERATIONS, start, strict=False)
-    if failed is not None and bool(failed.any()):
-        tb, hxb, hyb = _full_solve(raster, ob, db, failed, (tb, hxb, hyb), tol_m)
-    tau, hx, hy = (
-        torch.zeros(full, dtype=ta.dtype, device=dev)
-        .index_copy(1, anchors, va)
-        .index_copy(1, between, vb)
-        for va, vb in ((ta, tb), (hxa, hxb), (hya, hyb))
-    )
     if bool((tau <= 0).any()):
         raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
-    x, y = o[0] + tau * d[0], o[1] + tau * d[1]
-    raster.check(x, y)
-    return x, y, o[2] + tau * d[2], tau, hx, hy
-
-
-def _full_solve(raster, origin, direction, rays, values, tol_m):
-    """``values`` (tau, H_x, H_y) with the rays marked in ``rays`` (B, ...) replaced by
-    :func:`intersect_rays`'s from the datum: per window (its bracket), padded to the largest
-    count with repeats of its own marked rays (the same roots)."""
-    bsz = rays.shape[0]
-    flat = rays.reshape(bsz, -1)
-    counts = flat.sum(1)
-    width = int(counts.max())
-    pick = torch.zeros(bsz, width, dtype=torch.long, device=rays.device)
-    for b in range(bsz):
-        ii = flat[b].nonzero()[:, 0]
-        if ii.numel():
-            pick[b] = ii[torch.arange(width, device=rays.device) % ii.numel()]
-    sel = [c.reshape(bsz, -1).gather(1, pick) for c in (*origin, *direction)]
-    new = _solve(raster, sel[:3], sel[3:], tol_m, 100)[:3]
-    # a window without such rays solved its ray 0 again: scatter it back unchanged
-    return tuple(
-        v.reshape(bsz, -1)
-        .scatter(
-            1, pick, torch.where(counts.view(-1, 1) > 0, n, v.reshape(bsz, -1).gather(1, pick))
-        )
-        .view_as(v)
-        for v, n in zip(values, new)
-    )
-
-
-class _CellRays:
-    """Flat rays in one raster's cell coordinates, u = (x - x0) / pitch = u0 + tau u_d (and
-    v): G and its exact derivative on the bilinear surface from one fetch of the cell's
-    four height nodes (autograd-capable in the rays, not in the raster)."""
-
-    def __init__(self, raster: TerrainRaster, b, o, d):
-        ny, nx = raster.image.shape[-2:]
-        self.nx, self.ny = nx, ny
-        shared = raster.image.stride(0) == 0
-        self.flat = (raster.image[:1] if shared else raster.image).reshape(-1)
-        p = raster.pitch[b]
-        self.u0, self.v0 = (o[0] - raster.x0[b]) / p, (o[1] - raster.y0[b]) / p
-        self.ud, self.vd = d[0] / p, d[1] / p
-        self.oz, self.dz = o[2], d[2]
-        self.base = None if shared else (b * (3 * ny * nx)).to(o[0].dtype)
-        self.corners = torch.tensor([0, 1, nx, nx + 1], device=b.device)[:, None]
-
-    def keep(self, m: torch.Tensor) -> None:
-        names = ("u0", "v0", "ud", "vd", "oz", "dz") + (() if self.base is None else ("base",))
-        for k in names:
-            setattr(self, k, getattr(self, k)[m])
-
-    def residual(self, tau: torch.Tensor):
-        """G(tau) = o_z + tau d_z - H and dG/dtau on the bilinear surface (the edge value
-        holding beyond the raster, no slope across it: ``grid_sample``'s border)."""
-        nx, ny = self.nx, self.ny
-        u, v = self.u0 + tau * self.ud, self.v0 + tau * self.vd
-        uc, vc = u.clamp(0, nx - 1), v.clamp(0, ny - 1)
-        j = uc.detach().floor().clamp_(max=nx - 2)
-        i = vc.detach().floor().clamp_(max=ny - 2)
-        fu, fv = uc - j, vc - i
-        k = i * nx + j if self.base is None else i * nx + j + self.base
-        k = (k.long()[None] + self.corners).view(-1)
-        z = self.flat.index_select(0, k).view(4, -1)  # z00, z01, z10, z11
-        a, b = z[1] - z[0], z[3] - z[2]
-        top = z[0] + fu * a
-        dv = z[2] + fu * b - top
-        g = self.oz + tau * self.dz - (top + fv * dv)
-        du = (a + fv * (b - a)) * (uc == u)  # no slope where clamped
-        return g, self.dz - du * self.ud - dv * (vc == v) * self.vd
-
-
-def _solve_cells(raster, b, o, d, tau, lo, hi, tol_m, max_iterations):
-    """Safeguarded Newton (:func:`intersect_rays`'s bracket and bisection) on flat rays of
-    windows ``b`` from ``tau``, with G's exact derivative on the bilinear surface
-    (:class:`_CellRays`): quadratic convergence inside a cell. Returns (tau, converged)."""
-    rays = _CellRays(raster, b, o, d)
-    out = tau
-    ok = torch.zeros_like(tau, dtype=torch.bool)
-    idx = None  # None: every ray still iterating, in order (dense while many are open)
-    t = tau
-    for it in range(max_iterations):
-        g, dg = rays.residual(t)
-        open_ = g.abs() >= tol_m
-        n_open = int(open_.sum())
-        if idx is None and n_open > 0.5 * t.numel():
-            above = g > 0
-            lo, hi = torch.where(above, t, lo), torch.where(above, hi, t)
-        else:
-            if idx is None:
-                out, ok = t.clone(), ~open_
-                idx = open_.nonzero()[:, 0]
-            else:
-                fin = idx[~open_]
-                out[fin], ok[fin] = t[~open_], True
-                idx = idx[open_]
-            if n_open == 0:
-                break
-            t, lo, hi, g, dg = (v[open_] for v in (t, lo, hi, g, dg))
-            rays.keep(open_)
-            above = g > 0
-            lo, hi = torch.where(above, t, lo), torch.where(above, hi, t)
-        step = t - g / torch.where(dg < 0, dg, -1.0)
-        inside = (step > lo) & (step < hi) & (dg < 0)
-        if it >= 12 and it % 2:  # Newton cycling across cell edges: bisect every other step
-            inside = torch.zeros_like(inside)
-        new = torch.where(inside, step, 0.5 * (lo + hi))
-        t = torch.where(open_, new, t) if idx is None else new
-    return (out, ok) if idx is not None else (t, torch.zeros_like(ok))
-
-
-def intersect_rays_cells(
-    raster: TerrainRaster,
-    origin: Sequence[torch.Tensor],
-    direction: Sequence[torch.Tensor],
-    tol_m: float = 1e-9,
-) -> tuple[torch.Tensor, ...]:
-    """:func:`intersect_rays`'s hits (the same roots, to ``tol_m``) by Newton with G's exact
-    bilinear derivative from one cell fetch of heights (:func:`_solve_cells`), for rays
-    (B, ...) whose root is provably unique (:data:`UNIQUE_MARGIN`): there any iterate
-    with |G| < tol_m is that root. The other rays, and any not converged (never seen),
-    take :func:`intersect_rays`'s own iteration. H_x, H_y at the hits: one lookup of the
-    raster's slope channels, as :func:`intersect_rays`. Gradients flow through the iterates."""
-    full = torch.broadcast_shapes(*(c.shape for c in (*origin, *direction)))
-    bsz = full[0]
-    o = [c.expand(full) for c in origin]
-    d = [c.expand(full) for c in direction]
-    sh = (bsz,) + (1,) * (len(full) - 1)
-    with torch.no_grad():
-        r_xy = torch.sqrt(d[0] * d[0] + d[1] * d[1])
-        unique = raster.slope_bound.view(sh) * r_xy <= UNIQUE_MARGIN * -d[2]
-    lo = (o[2] - raster.h_max.view(sh) - 1e-9) / -d[2]
-    hi = (o[2] - raster.h_min.view(sh) + 1e-9) / -d[2]
-    tau0 = torch.clamp(o[2] / -d[2], lo, hi)
-    b = torch.arange(bsz, device=tau0.device).view(sh).expand(full).reshape(-1)
-    flat = [c.reshape(-1) for c in (*o, *d, tau0, lo, hi)]
-    tau, ok = _solve_cells(raster, b, flat[:3], flat[3:6], *flat[6:], tol_m, 100)
-    tau = tau.view(full)
-    rest = ~(ok.view(full) & unique)
-    if bool(rest.any()):
-        tau = _full_solve(raster, o, d, rest, (tau,), tol_m)[0]
-    if bool((tau <= 0).any()):
-        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
-    x, y = o[0] + tau * d[0], o[1] + tau * d[1]
-    _, hx, hy = raster.lookup(x, y)  # refuses hits beyond the raster
-    return x, y, o[2] + tau * d[2], tau, hx, hy
+    x, y = ox + tau * dx, oy + tau * dy
+    raster.check(x, y)  # the hits themselves must lie on the raster
+    return x, y, oz + tau * dz, tau, hx, hy
 
 
 def intersect_plane(
@@ -844,15 +596,13 @@ def cast_view(
     lx: torch.Tensor,
     ly: torch.Tensor,
     light: bool = True,
-    warm: bool = False,
 ):
     """Rays from photodiode (q, f) along chassis directions (lx, ly, -f) onto the ground.
 
     rot (B, t, 3, 3); origin: world (x, y, h) of the mask plane's centre, each (B, t); lx,
     ly (B or 1, t or 1, ...) broadcast to (B, t, ...). Returns the world hit (x, y), the hit
     p = (x, y, z) and the ground's unit normal n in the chassis frame (for the light; None
-    unless ``light``). ``warm``: the ``rays`` model's casts warm-started along time
-    (:func:`intersect_rays_warm`: the same hits to the tolerance, for the fast path)."""
+    unless ``light``)."""
     b, t = rot.shape[:2]
     nd = max(lx.ndim, ly.ndim)
     shape_full = torch.broadcast_shapes(lx.shape, ly.shape, (b, t) + (1,) * (nd - 2))
@@ -875,8 +625,7 @@ def cast_view(
         x, y, z = src[0] + tau * d[0], src[1] + tau * d[1], torch.zeros_like(tau)
         hx = hy = torch.zeros_like(tau)
     elif shape.model == "rays":
-        cast = intersect_rays_warm if warm else intersect_rays
-        x, y, z, tau, hx, hy = cast(shape.terrain, src, d)
+        x, y, z, tau, hx, hy = intersect_rays(shape.terrain, src, d)
     else:
         zero = torch.zeros_like(origin[0])
         dc = apply(rot, [zero, zero, zero - f])  # straight down the chassis's -z
