@@ -9,20 +9,29 @@ each trajectory's field (pitch, roll from the wheel contacts). Timed: ``prepare_
 * planar: the flat config (the planar code path);
 * terrain: rays cast onto the height field (``optics.terrain``'s caster as shipped);
 * terrain, dense steps: the same with ``optics.terrain.TAIL_FRACTION = 0`` (every ray
-  stepped until all have converged: the caster before the stragglers were split off).
+  stepped until all have converged: the caster before the stragglers were split off);
+* terrain, baseline: the same with the ray caster of git revision ``--baseline``
+  (``optics/terrain.py``'s ``intersect_rays`` there, read with ``git show``; default
+  991beaa, the caster when issue 15's 10x goal was set), timed interleaved with the
+  shipped one; the last line ``speed-up: N.NNx`` is baseline / shipped terrain time (the
+  same code measured 1.06x on the loaded 2-core machine: that is its noise).
 
 Preparation is paid once per window per data set (training reuses it every epoch), so the
 last line projects the config's whole data set (train + val + test windows).
 
     PYTHONPATH=. python benchmarks/terrain_prepare.py [--config quick] [--windows 4]
-        [--amplitude-m 1e-3] [--wavelength-m 0.05] [--repeats 2]
+        [--amplitude-m 1e-3] [--wavelength-m 0.05] [--repeats 2] [--baseline 991beaa]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import subprocess
+import sys
 import time
+import types
+from pathlib import Path
 
 import torch
 
@@ -42,6 +51,27 @@ def timed(windows, mask, cfg, repeats: int) -> float:
     return best / len(windows)
 
 
+def baseline_caster(rev: str):
+    """``intersect_rays`` of ``optics/terrain.py`` at git revision ``rev`` (it runs on
+    today's ``TerrainRaster``: the same lookups and bracket)."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        src = subprocess.run(
+            ["git", "show", f"{rev}:optics/terrain.py"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        sys.exit(f"terrain_prepare: cannot read optics/terrain.py at {rev!r}: {e}")
+    mod = types.ModuleType("optics._terrain_baseline")
+    mod.__package__ = "optics"
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
+    exec(compile(src, f"{rev}:optics/terrain.py", "exec"), mod.__dict__)
+    return mod.intersect_rays
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="quick")
@@ -49,7 +79,9 @@ def main() -> None:
     ap.add_argument("--amplitude-m", type=float, default=1e-3)
     ap.add_argument("--wavelength-m", type=float, default=0.05)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--baseline", default="991beaa", help="git revision of the old caster")
     args = ap.parse_args()
+    old_caster = baseline_caster(args.baseline)
     cfg = load_config(args.config).resolved()
     d = cfg.data  # the data set the projection is for
     cfg = cfg.with_section("data", n_val_windows=args.windows)
@@ -60,7 +92,15 @@ def main() -> None:
     shaped = D.build_dataset(tcfg, splits=("val",)).windows["val"]
     mask = Mask(FIXED_GABOR)
     secs = {"planar": timed(flat, mask, cfg, args.repeats)}
-    secs["terrain"] = timed(shaped, mask, tcfg, args.repeats)
+    shipped = T.intersect_rays
+    for _ in range(args.repeats):  # interleaved: the machine's load hits both alike
+        secs["terrain"] = min(secs.get("terrain", math.inf), timed(shaped, mask, tcfg, 1))
+        T.intersect_rays = old_caster
+        try:
+            base = min(secs.get("terrain, baseline", math.inf), timed(shaped, mask, tcfg, 1))
+            secs["terrain, baseline"] = base
+        finally:
+            T.intersect_rays = shipped
     tail = T.TAIL_FRACTION
     T.TAIL_FRACTION = 0.0
     try:
@@ -79,6 +119,9 @@ def main() -> None:
     print(
         f"whole data set ({n} windows): planar {n * secs['planar'] / 60:.1f} min, terrain "
         f"{n * secs['terrain'] / 60:.1f} min"
+    )
+    print(
+        f"speed-up: {secs['terrain, baseline'] / secs['terrain']:.2f}x (baseline {args.baseline})"
     )
 
 
