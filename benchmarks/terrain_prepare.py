@@ -16,11 +16,17 @@ each trajectory's field (pitch, roll from the wheel contacts). Timed: ``prepare_
   shipped one; the last line ``speed-up: N.NNx`` is baseline / shipped terrain time (the
   same code measured 1.06x on the loaded 2-core machine: that is its noise).
 
+With ``--outdoor-s S`` it also times the evaluation's outdoor simulation
+(``mvio.evaluation.simulator_signals`` on the suite's first outdoor trajectory, its first S
+seconds, over its terrain and flat, shipped and baseline caster), in seconds per simulated
+second.
+
 Preparation is paid once per window per data set (training reuses it every epoch), so the
 last line projects the config's whole data set (train + val + test windows).
 
     PYTHONPATH=. python benchmarks/terrain_prepare.py [--config quick] [--windows 4]
         [--amplitude-m 1e-3] [--wavelength-m 0.05] [--repeats 2] [--baseline 991beaa]
+        [--outdoor-s 0]
 """
 
 from __future__ import annotations
@@ -72,6 +78,52 @@ def baseline_caster(rev: str):
     return mod.intersect_rays
 
 
+def outdoor_cost(seconds: float, old_caster) -> None:
+    """Seconds per simulated second of the evaluation's outdoor simulation (default
+    EvalConfig: 1 mm / 5 cm terrain), flat and on terrain, baseline and shipped caster."""
+    import dataclasses
+
+    from mvio import evaluation as ev
+    from optics.trajectory import Trajectory
+
+    cfg = ev.EvalConfig(n_indoor=0, n_outdoor=1, duration_s=max(12.0, seconds))
+    spec = next(s for s in ev.suite(cfg) if s.scenario.environment == "outdoor")
+    h = ev.SensorGeometry().h_nom_m
+    n = int(round(seconds * 1000))
+
+    def head(traj):
+        cols = [a[:n] for a in (traj.t_s, traj.x_m, traj.y_m, traj.yaw_rad, traj.h_m)]
+        return Trajectory(*cols, {k: v[:n] for k, v in traj.extra.items()}, traj.source)
+
+    on = head(ev.make_trajectory(spec, cfg, h))
+    field = ev.trajectory_terrain(spec, cfg, h)
+    flat = head(
+        ev.make_trajectory(spec, dataclasses.replace(cfg, outdoor_terrain_amplitude_m=0.0), h)
+    )
+    mask, geo = Mask(FIXED_GABOR), ev.SensorGeometry()
+    ground = ev.heldout_ground(1, 1.0)
+    sc = dataclasses.replace(spec.scenario, lighting_change=0.0)
+    sim_s = len(on.t_s) / 1000.0
+
+    def run(traj, terrain) -> float:
+        t0 = time.perf_counter()
+        ev.simulator_signals(traj, sc, mask, geo, 3, ground, terrain)
+        return (time.perf_counter() - t0) / sim_s
+
+    shipped = T.intersect_rays
+    flat_s, terr_s = run(flat, None), run(on, field)
+    T.intersect_rays = old_caster
+    try:
+        base_s = run(on, field)
+    finally:
+        T.intersect_rays = shipped
+    print(
+        f"outdoor simulation ({sim_s:g} s, {field.amplitude_m:g} m / {field.wavelength_m:g} m "
+        f"terrain): flat {flat_s:.2f} s per s, terrain {terr_s:.2f} s per s, baseline "
+        f"{base_s:.2f} s per s; speed-up: {base_s / terr_s:.2f}x"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="quick")
@@ -80,7 +132,10 @@ def main() -> None:
     ap.add_argument("--wavelength-m", type=float, default=0.05)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--baseline", default="991beaa", help="git revision of the old caster")
+    ap.add_argument("--outdoor-s", type=float, default=0.0, help="also time S s outdoors")
     args = ap.parse_args()
+    if args.outdoor_s < 0:
+        sys.exit(f"terrain_prepare: --outdoor-s must be >= 0, got {args.outdoor_s!r}")
     old_caster = baseline_caster(args.baseline)
     cfg = load_config(args.config).resolved()
     d = cfg.data  # the data set the projection is for
@@ -123,6 +178,8 @@ def main() -> None:
     print(
         f"speed-up: {secs['terrain, baseline'] / secs['terrain']:.2f}x (baseline {args.baseline})"
     )
+    if args.outdoor_s > 0:
+        outdoor_cost(args.outdoor_s, old_caster)
 
 
 if __name__ == "__main__":
