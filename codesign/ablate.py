@@ -103,6 +103,7 @@ from .train import (
     load_trained_model,
     machine_description,
     predict_split,
+    restores_torch_threads,
     train,
 )
 
@@ -720,6 +721,7 @@ def _parse_seeds(seeds, cfg: Config) -> tuple[int, ...]:
 
 
 @locks_output_dir("out_dir")
+@restores_torch_threads
 def ablate(
     cfg: Config,
     out_dir: str | Path,
@@ -737,12 +739,13 @@ def ablate(
         seeds: training seeds (default: the config's seed). Every seed trains on the same
             windows (the data seed is ``cfg.data_seed``).
         jobs: worker processes, >= 1. 1: the cells are computed here, one after another,
-            with the config's threads. N > 1: the incomplete cells are computed first by N
-            spawned processes of one intra-op thread each (:func:`compute_cells_in_jobs`;
-            needs ``[train] threads`` 0 or 1), then the tables are assembled here from the
-            complete cells. Cells and their folders are the same either way. The workers
-            are spawned: a script that calls this must do so under
-            ``if __name__ == "__main__":`` (``mvio`` does).
+            with the config's threads (``[train] threads`` > 0 also sets them for the
+            preparation and the predictions, restored on return). N > 1: the incomplete
+            cells are computed first by N spawned processes of one intra-op thread each
+            (:func:`compute_cells_in_jobs`; needs ``[train] threads`` 0 or 1), then the
+            tables are assembled here from the complete cells. Cells and their folders are
+            the same either way. The workers are spawned: a script that calls this must do
+            so under ``if __name__ == "__main__":`` (``mvio`` does).
     """
     for t in tables:
         if t not in TABLES:
@@ -768,6 +771,10 @@ def ablate(
     cells = study_cells(cfg, tables, variants, height_ranges, seeds)
     if jobs > 1:
         compute_cells_in_jobs(cfg, out, cells, height_ranges, jobs)
+    elif cfg.train.threads > 0:
+        # the preparation's and prediction's float sums depend on the thread count: a cell
+        # computed here matches a job's (or another machine's) bits only at the same count
+        torch.set_num_threads(cfg.train.threads)
     P = _Prepared(cfg)
     base_ranges = (cfg.data.height_range_frac, cfg.data.test_height_range_frac)
     results: dict = {

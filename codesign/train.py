@@ -647,7 +647,7 @@ def _lr_factor(step: int, total: int, final: float) -> float:
     return final + (1 - final) * 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
 
 
-def _restores_torch_threads(fn):
+def restores_torch_threads(fn):
     """Run ``fn`` and put torch's intra-op thread count back afterwards: training picks its
     own (:func:`configure_threads`), which must not leak into the caller's process."""
     import functools
@@ -663,7 +663,7 @@ def _restores_torch_threads(fn):
     return wrapper
 
 
-@_restores_torch_threads
+@restores_torch_threads
 @locks_output_dir("out_dir")
 def train(
     cfg: Config,
