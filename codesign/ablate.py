@@ -223,8 +223,9 @@ def seeded_config(cfg: Config, key: str, seed: int, height_range: float | None =
 
 
 def cell_hash(vcfg: Config) -> str:
-    """Content hash of a cell's resolved config: a changed config never reuses a cell."""
-    return hashlib.sha256(vcfg.resolved().dumps().encode()).hexdigest()[:12]
+    """Content hash of a cell's resolved config (:meth:`Config.identity`): a config that
+    changes a result never reuses a cell."""
+    return hashlib.sha256(vcfg.identity().encode()).hexdigest()[:12]
 
 
 def cell_dir(out: Path, key: str, vcfg: Config) -> Path:

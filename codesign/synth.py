@@ -103,6 +103,23 @@ class SynthSettings:
     pitch_vibration_rad: float = 0.0
     roll_vibration_rad: float = 0.0
 
+    #: the settings of the undulating ground and the chassis attitude; on flat, still ground
+    #: (amplitude and both vibrations 0) none of them can change a trajectory or a signal
+    GROUND_FIELDS = (
+        "terrain_amplitude_m",
+        "terrain_wavelength_m",
+        "wheelbase_m",
+        "track_m",
+        "pitch_vibration_rad",
+        "roll_vibration_rad",
+    )
+
+    def inert_fields(self) -> tuple[str, ...]:
+        """The fields that cannot change the data these settings generate: all of
+        :attr:`GROUND_FIELDS` on flat, still ground, none otherwise."""
+        still = self.pitch_vibration_rad == 0.0 and self.roll_vibration_rad == 0.0
+        return self.GROUND_FIELDS if self.terrain_amplitude_m == 0.0 and still else ()
+
     def __post_init__(self) -> None:
         for name in (
             "duration_s",

@@ -307,3 +307,33 @@ def test_cli_jobs_must_be_positive_and_fit_the_configs_threads(tmp_path, capsys)
     rc = main(["ablate", "--config", str(cfg), "--out", str(tmp_path / "b"), "--jobs", "2"])
     err = capsys.readouterr().err
     assert rc == 2 and "[train] threads = 2" in err and "Traceback" not in err
+
+
+def test_cell_hash_ignores_ground_settings_only_on_flat_still_ground():
+    """On flat, still ground the terrain and attitude settings cannot act, so they are not
+    part of a cell's identity; once the ground undulates (or the chassis vibrates) they are."""
+    flat = seeded_config(load_config("study").resolved(), "learned_gabor", 1)
+    ident = flat.identity()
+    assert not any(k in ident for k in flat.synth.GROUND_FIELDS)
+    assert cell_hash(flat.with_section("synth", wheelbase_m=0.5)) == cell_hash(flat)
+    rough = flat.with_section("synth", terrain_amplitude_m=1e-3)
+    assert cell_hash(rough) != cell_hash(flat)
+    assert cell_hash(rough.with_section("synth", wheelbase_m=0.5)) != cell_hash(rough)
+    shaky = flat.with_section("synth", pitch_vibration_rad=0.01)
+    assert cell_hash(shaky) != cell_hash(flat)
+    assert "wheelbase_m" in shaky.identity() and "wheelbase_m" in flat.dumps()
+
+
+def test_the_published_study_cells_keep_their_names():
+    """README's study tables come from these cell folders (runs/study/runs/...): the same
+    command must find them again, so their content hashes are locked here."""
+    cfg = load_config("study").resolved()
+    names = {
+        str(cell_dir(Path("runs/study"), k, seeded_config(cfg, k, s)).name)
+        for k, s in (("learned_gabor", 1), ("streaming", 0), ("fixed_gabor", 2))
+    }
+    assert names == {
+        "learned_gabor-s1-cd7cc615b18f",
+        "streaming-s0-f4e26a9ca62b",
+        "fixed_gabor-s2-5bb70f6ac292",
+    }
