@@ -509,7 +509,7 @@ def toy_signals(traj, scenario, mask, geometry, seed, amplitude=0.05, noise_v=17
     inverts. For fast tests of the pipeline; no optics involved.
     """
     rng = np.random.default_rng(seed)
-    xi0 = float(mask.xi0.detach()) if hasattr(mask, "xi0") else 6.0
+    xi0 = float(mask.xi0.detach())  # an optics Mask (every kind has a carrier xi0)
     xi_g = AnalyticalDecoder(xi0, geometry).ground_frequency_per_m
     v = traj.body_speed()[0]
     dist = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(traj.t_s))])
