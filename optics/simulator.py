@@ -67,6 +67,7 @@ from .settings import (
     check_fast_sampling,
     film_count,
 )
+from .terrain import as_attitude
 from .weights import (
     BlurredProfiles,
     band_weights_y,
@@ -141,6 +142,10 @@ class SimulationResult:
 PATHS = ("fast", "reference")
 
 
+#: time steps per terrain chunk of :func:`simulate` (1 s at 1 kHz: a raster of ~0.5 x 0.5 m)
+TERRAIN_CHUNK_STEPS = 1000
+
+
 def simulate(
     poses,
     ground,
@@ -178,16 +183,31 @@ def simulate(
     if path not in PATHS:
         raise SettingsError(f"path must be one of {PATHS}, got {path!r}")
     p = as_poses(poses, mask.device)
-    if path == "reference":
-        grounds = ground_list(ground, p.shape[0])
-        optical = reference_signals(
-            p, grounds, mask, geometry, optics, illumination, terrain, attitude
-        )
-    else:
+
+    def optical_of(p, attitude):
+        if path == "reference":
+            grounds = ground_list(ground, p.shape[0])
+            return reference_signals(
+                p, grounds, mask, geometry, optics, illumination, terrain, attitude
+            )
         prep = prepare(
             p, ground, mask, geometry, optics, illumination, terrain, attitude, terrain_model
         )
-        optical = signals_from_prepared(prep, mask, optics)
+        return signals_from_prepared(prep, mask, optics)
+
+    if terrain is None or p.shape[1] <= TERRAIN_CHUNK_STEPS:
+        optical = optical_of(p, attitude)
+    else:
+        # every time step's optics is independent of the others, so a long run is cut into
+        # chunks whose terrain rasters (the bounding box of their path) stay small
+        att = as_attitude(attitude, tuple(p.shape[:2]), p.device)
+        optical = torch.cat(
+            [
+                optical_of(p[:, i : i + TERRAIN_CHUNK_STEPS], att[:, i : i + TERRAIN_CHUNK_STEPS])
+                for i in range(0, p.shape[1], TERRAIN_CHUNK_STEPS)
+            ],
+            dim=1,
+        )
     return finish(optical, p[..., 0], electronics, generator)
 
 

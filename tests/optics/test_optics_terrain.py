@@ -391,3 +391,21 @@ def test_flat_lookup_and_the_straggler_tail_match_grid_sample_and_dense_steps(mo
         torch.testing.assert_close(a, d, rtol=0, atol=1e-8)
     h = raster.lookup(hits[0], hits[1])[0]
     assert float((hits[2] - h).abs().max()) < 1e-9
+
+
+def test_a_long_run_on_terrain_is_simulated_in_chunks_equal_to_one_piece(monkeypatch):
+    """Every step's optics is independent, so cutting a run into chunks (each with a raster of
+    its own path only) gives the one-piece signals: up to the rasters' node offsets, far
+    below the terrain's own effect. A run whose one raster would be too large still works."""
+    import optics.simulator as S
+
+    field = HeightField.gaussian(amplitude_m=2e-3, wavelength_m=0.05, seed=3)
+    poses = run(n=90, v=2.0)
+    att = np.stack([0.02 * np.sin(np.arange(90) / 9.0), 0.01 + 0 * np.arange(90)], 1)
+    tex = builtin_texture("gravel")
+    whole = sim(poses, tex, "fast", terrain=field, attitude=att).detectors_v
+    flat = sim(poses, tex, "fast", attitude=att).detectors_v
+    monkeypatch.setattr(S, "TERRAIN_CHUNK_STEPS", 25)  # 4 chunks, the last of 15 steps
+    parts = sim(poses, tex, "fast", terrain=field, attitude=att).detectors_v
+    assert parts.shape == whole.shape
+    assert rel_rms(parts, whole) < 1e-4 < 0.1 * rel_rms(flat, whole)
