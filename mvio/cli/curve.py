@@ -7,25 +7,16 @@ from pathlib import Path
 from .train import _common, _load
 
 
-def _ints(flag: str, text: str) -> list[int]:
+def _numbers(flag: str, text: str, kind=float) -> list:
+    """Comma-separated ints or floats, each named in the error when it does not parse."""
+    what = "integers" if kind is int else "numbers"
     out = []
     for tok in text.split(","):
         tok = tok.strip()
         try:
-            out.append(int(tok))
+            out.append(kind(tok))
         except ValueError:
-            raise ValueError(f"{flag} must be comma-separated integers, got {tok!r}") from None
-    return out
-
-
-def _floats(flag: str, text: str) -> list[float]:
-    out = []
-    for tok in text.split(","):
-        tok = tok.strip()
-        try:
-            out.append(float(tok))
-        except ValueError:
-            raise ValueError(f"{flag} must be comma-separated numbers, got {tok!r}") from None
+            raise ValueError(f"{flag} must be comma-separated {what}, got {tok!r}") from None
     return out
 
 
@@ -36,10 +27,10 @@ def _curve(args) -> int:
     plan = plan_curve(
         _load(args),
         args.out,
-        windows=_ints("--windows", args.windows),
+        windows=_numbers("--windows", args.windows, int),
         schedules=[s.strip() for s in args.schedules.split(",")],
         override_sets=sets,
-        noise_scales=_floats("--noise-scales", args.noise_scales) if args.noise_scales else (),
+        noise_scales=_numbers("--noise-scales", args.noise_scales) if args.noise_scales else (),
         equal_steps=args.equal_steps,
     )
     print(plan_text(plan))
