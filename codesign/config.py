@@ -325,14 +325,16 @@ class Config:
         return dumps_toml(self.to_dict())
 
     def identity(self) -> str:
-        """The resolved config as TOML without the settings that cannot change a result
-        (``[synth]``'s ground and attitude settings on flat, still ground: ``inert_fields``).
-        Content hashes of runs and cells are taken over this text, so adding such a setting
-        (with a default that changes nothing) keeps every earlier hash, while any setting
-        that does act is part of it."""
+        """The resolved config as TOML without the settings that cannot change a result:
+        ``[synth]``'s ground and attitude settings on flat, still ground (``inert_fields``),
+        and the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` for a
+        streaming decoder). Content hashes of runs and cells are taken over this text, so a
+        TCN cell keeps its hash when only the streaming decoder's architecture changes, and
+        any setting that does act is part of it."""
         d = self.resolved().to_dict()
         for k in self.synth.inert_fields():
             d["synth"].pop(k, None)
+        d.pop("tcn" if self.decoder == "streaming" else "streaming", None)
         return dumps_toml(d)
 
     def save(self, path: str | Path) -> Path:

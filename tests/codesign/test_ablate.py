@@ -324,16 +324,33 @@ def test_cell_hash_ignores_ground_settings_only_on_flat_still_ground():
     assert "wheelbase_m" in shaky.identity() and "wheelbase_m" in flat.dumps()
 
 
+def test_cell_hash_ignores_the_table_of_the_decoder_not_trained():
+    """A TCN cell cannot depend on ``[streaming]`` nor a streaming cell on ``[tcn]``: changing
+    the other decoder's architecture keeps the cell's name, changing its own does not."""
+    cfg = load_config("study").resolved()
+    tcn = seeded_config(cfg, "learned_gabor", 0)
+    stream = seeded_config(cfg, "streaming", 0)
+    assert "[streaming]" not in tcn.identity() and "[tcn]" in tcn.identity()
+    assert "[tcn]" not in stream.identity() and "[streaming]" in stream.identity()
+    wide = tcn.with_section("streaming", hidden=128)
+    assert cell_hash(wide) == cell_hash(tcn)
+    assert cell_hash(stream.with_section("streaming", hidden=128)) != cell_hash(stream)
+    assert cell_hash(stream.with_section("tcn", dropout=0.2)) == cell_hash(stream)
+    assert cell_hash(tcn.with_section("tcn", dropout=0.2)) != cell_hash(tcn)
+
+
 def test_the_published_study_cells_keep_their_names():
     """README's study tables come from these cell folders (runs/study/runs/...): the same
-    command must find them again, so their content hashes are locked here."""
+    command must find them again, so their content hashes are locked here. (They changed
+    once, when the identity dropped the table of the decoder not trained; the cells of
+    the 2026-12-15 study were ``learned_gabor-s1-cd7cc615b18f`` etc.)"""
     cfg = load_config("study").resolved()
     names = {
         str(cell_dir(Path("runs/study"), k, seeded_config(cfg, k, s)).name)
         for k, s in (("learned_gabor", 1), ("streaming", 0), ("fixed_gabor", 2))
     }
     assert names == {
-        "learned_gabor-s1-cd7cc615b18f",
-        "streaming-s0-f4e26a9ca62b",
-        "fixed_gabor-s2-5bb70f6ac292",
+        "learned_gabor-s1-b1d0be4ead59",
+        "streaming-s0-dd30cb480269",
+        "fixed_gabor-s2-b9f9062ba5b9",
     }
