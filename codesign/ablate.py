@@ -104,6 +104,7 @@ from .train import (
     machine_description,
     predict_split,
     restores_torch_threads,
+    select_device,
     train,
 )
 
@@ -126,6 +127,9 @@ VARIANTS: dict[str, dict] = {
     },
 }
 HEIGHT_RANGES = (0.0, 0.10, 0.25, 0.50)
+# the provenance of a cell written before cells recorded the machine and threads that
+# computed them
+NOT_RECORDED = "not recorded"
 TABLES = ("ablation", "height")
 
 
@@ -322,6 +326,7 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
         "run": str(d.relative_to(out)),
         "test": error_stats(pred, target),
         "test_err_m_s": (pred - target).tolist(),
+        "computed_on": machine_description(select_device(vcfg)),
         **extra,
     }
     atomic_write_text(d / "cell.json", json.dumps(cell, indent=1))
@@ -354,6 +359,7 @@ def _height_cell(
         "ranges": ranges,
         "test": row,
         "wall_s": wall,
+        "computed_on": machine_description(select_device(vcfg)),
     }
     atomic_write_text(d / "height_cell.json", json.dumps(cell, indent=1))
     return cell
@@ -799,8 +805,15 @@ def ablate(
         "height": {},
     }
 
+    computed_on: dict[str, int] = {}
+
     def result(cell: Cell) -> dict:
-        return _cell_result(cell, out, P, height_ranges, progress)
+        r = _cell_result(cell, out, P, height_ranges, progress)
+        # cells may come from other processes (jobs, earlier runs): say what computed them
+        where = r.get("computed_on", NOT_RECORDED)
+        computed_on[where] = computed_on.get(where, 0) + 1
+        results["cells_computed_on"] = dict(sorted(computed_on.items()))
+        return r
 
     if "ablation" in tables:
         atomic_write_text(out / "split.json", P.dataset(*base_ranges).split_json())
@@ -887,6 +900,17 @@ def _seeds_text(res: dict) -> str:
     )
 
 
+def _computed_on_text(res: dict) -> str:
+    where = res.get("cells_computed_on")
+    if not where:
+        return ""
+    return (
+        "Cells computed on: "
+        + "; ".join(f"{k} ({n} cell{'s' if n > 1 else ''})" for k, n in where.items())
+        + ". "
+    )
+
+
 def _header(res: dict, title: str) -> list[str]:
     w = res["windows"]
     return [
@@ -895,6 +919,7 @@ def _header(res: dict, title: str) -> list[str]:
         f"Config `{res['config']}` ({res.get('config_source', '')}), scale {res['scale']:g}: "
         f"{w['train']} train / {w['val']} val / {w['test']} test windows (held-out textures "
         f"and trajectories), {res['epochs']} epochs. Machine: {res['machine']}. "
+        + _computed_on_text(res)
         + _seeds_text(res),
         "",
     ]

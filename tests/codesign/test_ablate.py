@@ -254,6 +254,11 @@ def test_jobs_2_computes_the_cells_of_jobs_1_and_a_rerun_reuses_them(result, tmp
     # every cell was claimed by a worker process (its pid is in the folder's lock file)
     pids = {int((out / c["run"] / ".lock").read_text()) for c in _cells(res)}
     assert os.getpid() not in pids and 1 <= len(pids) <= 2
+    # the tables say the cells were computed by one-thread processes, whatever the
+    # assembling process runs with
+    ((where, n),) = res["cells_computed_on"].items()
+    assert ", 1 threads, no GPU" in where and n == len(list(_cells(res))) == 6
+    assert f"Cells computed on: {where} (6 cells)." in (out / "ablation.md").read_text()
     before = _files(out / "runs")
     again = ablate(_cfg(), out, progress=False, jobs=2, **kw)
     assert _files(out / "runs") == before  # no cell file written, no checkpoint touched
