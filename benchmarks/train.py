@@ -7,9 +7,10 @@ at batch 32 on 1000-sample windows, the Gaussian NLL, backward, gradient clippin
 
 * ``fp32 path``: the code before this benchmark: float32 TCN, ``torch.nn.Dropout``,
   torch's default threads (all cores);
-* ``default path``: today's ``[train]`` defaults: ``precision = "bf16"`` (bfloat16
-  autocast of the residual blocks), the TCN's cheap-mask :class:`codesign.tcn.Dropout`,
-  ``threads = 0`` (automatic, from the load).
+* ``default path``: today's ``[train]`` defaults: ``precision = "auto"`` (bfloat16
+  autocast of the residual blocks where the CPU has bf16 hardware, AMX or AVX512-BF16,
+  else float32), the TCN's cheap-mask :class:`codesign.tcn.Dropout`, ``threads = 0``
+  (automatic, from the load).
 
 The two run alternately, ``--steps`` steps per timing, ``--pairs`` pairs after a warm-up:
 the host is shared, its load drifts, and the ratio of two timings taken back to back is the
@@ -163,7 +164,7 @@ def main() -> None:
     args = ap.parse_args()
     load0 = os.getloadavg()
     cfg = load_config("quick")
-    cfg = cfg.replace(tcn=TCNSettings()).with_section("train", batch_size=32)
+    cfg = cfg.replace(tcn=TCNSettings()).with_section("train", batch_size=32).resolved()
     cfg = cfg.with_section(
         "data", n_trajectories=3, n_train_windows=32, n_val_windows=4, n_test_windows=4
     )
@@ -199,10 +200,10 @@ def main() -> None:
                 ref,
                 dict(torch_dropout=True, precision="bf16", channels_last=True, threads=auto),
             ),
-            ("both (default path)", ref, dict(precision="bf16", threads=auto)),
+            ("bf16 + cheap dropout", ref, dict(precision="bf16", threads=auto)),
             (
-                "channels-last vs default",
-                make_path("default, 1 thread", base, cfg, precision="bf16", threads=auto),
+                "channels-last vs bf16",
+                make_path("bf16 + cheap dropout", base, cfg, precision="bf16", threads=auto),
                 dict(precision="bf16", channels_last=True, threads=auto),
             ),
             ("no GroupNorm (cost)", ref, dict(torch_dropout=True, no_norm=True, threads=auto)),

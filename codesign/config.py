@@ -49,9 +49,10 @@ from optics.simulator import Electronics, Illumination, OpticsSettings
 from .streaming import StreamingSettings
 from .synth import SynthSettings
 from .tartanground import TartanGroundSettings
-from .tcn import PRECISIONS, TCNSettings
+from .tcn import PRECISIONS, TCNSettings, auto_precision
 
 DECODERS = ("tcn", "streaming")
+TRAIN_PRECISIONS = ("auto", *PRECISIONS)
 
 
 class ConfigError(ValueError):
@@ -215,10 +216,13 @@ class TrainSection:
             windows through the initial masks, fixed for the run).
         speed_scale: the TCN works in speed / speed_scale (0: the top speed of the data).
         lr_decay: cosine decay of both learning rates to this fraction at the end (1: none).
-        precision: ``bf16`` (default): the TCN's residual blocks run under bfloat16 autocast
-            in the training step (pooling, head, loss, mask part and evaluation stay
-            float32 / float64); ``fp32``: everything in float32. See docs/codesign.md
-            "Training throughput" for the measured speed and accuracy.
+        precision: ``bf16``: the TCN's residual blocks run under bfloat16 autocast in the
+            training step (pooling, head, loss, mask part and evaluation stay float32 /
+            float64); ``fp32``: everything in float32; ``auto`` (default): ``bf16`` where
+            the device computes bfloat16 in hardware (AMX / AVX512-BF16, CUDA), else
+            ``fp32`` (emulated bf16 is ~10x slower). :meth:`Config.resolved` replaces
+            ``auto`` by the concrete choice, so run folders and cell hashes record what ran.
+            See docs/codesign.md "Training throughput" for the measured speed and accuracy.
         compile: wrap the decoder in ``torch.compile`` (inductor; needs a C++ compiler).
             Off by default: on the 2-core CPU it took 6.5 min to compile and the compiled
             steps were no faster (docs/codesign.md).
@@ -242,14 +246,14 @@ class TrainSection:
     input_scale: float = 0.0
     speed_scale: float = 0.0
     lr_decay: float = 1.0
-    precision: str = "bf16"
+    precision: str = "auto"
     compile: bool = False
     threads: int = 0
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
+        if self.precision not in TRAIN_PRECISIONS:
             raise ConfigError(
-                f"[train] precision must be one of {list(PRECISIONS)}, got {self.precision!r}"
+                f"[train] precision must be one of {list(TRAIN_PRECISIONS)}, got {self.precision!r}"
             )
         if self.threads < 0:
             raise ConfigError(f"[train] threads must be >= 0 (0: automatic), got {self.threads}")
@@ -327,14 +331,16 @@ class Config:
     def identity(self) -> str:
         """The resolved config as TOML without the settings that cannot change a result:
         ``[synth]``'s ground and attitude settings on flat, still ground (``inert_fields``),
-        and the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` for a
-        streaming decoder). Content hashes of runs and cells are taken over this text, so a
-        TCN cell keeps its hash when only the streaming decoder's architecture changes, and
-        any setting that does act is part of it."""
+        and the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` and
+        ``[train] precision`` for a streaming decoder). Content hashes of runs and cells
+        are taken over this text, so a TCN cell keeps its hash when only the streaming
+        decoder's architecture changes, and any setting that does act is part of it."""
         d = self.resolved().to_dict()
         for k in self.synth.inert_fields():
             d["synth"].pop(k, None)
         d.pop("tcn" if self.decoder == "streaming" else "streaming", None)
+        if self.decoder == "streaming":  # the precision is the TCN's
+            d["train"].pop("precision", None)
         return dumps_toml(d)
 
     def save(self, path: str | Path) -> Path:
@@ -343,7 +349,11 @@ class Config:
         return atomic_write_text(path, self.dumps())
 
     def resolved(self) -> Config:
-        """The scale applied to the window and trajectory counts, scale reset to 1."""
+        """The scale applied to the window and trajectory counts, scale reset to 1, and
+        ``[train] precision = "auto"`` replaced by what it means on this machine."""
+        if self.train.precision == "auto":
+            train = dataclasses.replace(self.train, precision=auto_precision(self.device))
+            return dataclasses.replace(self, train=train).resolved()
         if self.scale == 1.0:
             return self
         d = self.data

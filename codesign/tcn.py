@@ -91,6 +91,32 @@ def receptive_field(settings: TCNSettings) -> int:
 
 
 PRECISIONS = ("fp32", "bf16")
+
+
+def native_bf16(device_type: str) -> bool:
+    """Whether ``device_type`` ("cpu" or "cuda") computes bfloat16 in hardware: AMX-BF16 or
+    AVX512-BF16 on x86 (torch's cpuinfo), ``torch.cuda.is_bf16_supported()`` on CUDA.
+
+    Without it, bfloat16 autocast is emulated: on an AVX2-only AMD EPYC a training step of
+    the paper's TCN ran ~10x slower than in float32 (docs/codesign.md, "Training
+    throughput"), where AMX made it 1.5x faster.
+    """
+    if device_type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device_type != "cpu":
+        return False
+    caps = torch._C._cpu._get_cpu_capability()  # torch's own cpuinfo: {"amx_bf16": ..., }
+    return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
+
+
+def auto_precision(device: str) -> str:
+    """The training precision ``"auto"`` stands for on ``device`` (a config's device string:
+    cpu, cuda, cuda:N or auto): ``bf16`` where it is native, else ``fp32``."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return "bf16" if native_bf16(device.split(":")[0]) else "fp32"
+
+
 _DROP_BITS = 16
 
 

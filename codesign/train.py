@@ -93,7 +93,10 @@ def build_decoder(
     if cfg.decoder == "streaming":
         return StreamingDecoder(cfg.streaming, input_scale=input_scale, speed_scale=speed_scale)
     return TCN(
-        cfg.tcn, input_scale=input_scale, speed_scale=speed_scale, precision=cfg.train.precision
+        cfg.tcn,
+        input_scale=input_scale,
+        speed_scale=speed_scale,
+        precision=cfg.resolved().train.precision,
     )
 
 

@@ -148,3 +148,37 @@ def test_data_seed_defaults_to_the_config_seed_and_is_validated():
 def test_train_speed_fields_are_validated(key, value, match):
     with pytest.raises(ConfigError, match=match):
         config_from_dict({"train": {key: value}}, "x.toml")
+
+
+@pytest.mark.parametrize("native,want", [(True, "bf16"), (False, "fp32")])
+def test_auto_precision_is_bf16_only_with_bf16_hardware_and_resolves_to_what_ran(
+    monkeypatch, native, want
+):
+    """Emulated bf16 autocast is ~10x slower than float32 (an AVX2-only CPU), native bf16
+    ~1.5x faster (AMX): "auto" picks by the hardware, and the resolved config (what a run
+    folder stores and a cell hash covers) names the concrete choice."""
+    import codesign.tcn as tcn_mod
+
+    monkeypatch.setattr(tcn_mod, "native_bf16", lambda device_type: native)
+    c = config_from_dict({"train": {"precision": "auto"}}, "x.toml")
+    r = c.resolved()
+    assert r.train.precision == want and r.resolved() == r
+    assert f'precision = "{want}"' in c.identity()
+    for explicit in ("fp32", "bf16"):  # an explicit choice is kept whatever the hardware
+        e = config_from_dict({"train": {"precision": explicit}}, "x.toml")
+        assert e.resolved().train.precision == explicit
+    # a streaming decoder has no bf16 path: its identity does not depend on the hardware
+    s = config_from_dict({"decoder": "streaming", "train": {"precision": "auto"}}, "x.toml")
+    assert not any(f'precision = "{p}"' in s.identity() for p in ("auto", "fp32", "bf16"))
+
+
+def test_auto_precision_follows_the_cpus_bf16_flags():
+    """On the CPU, "auto" is bf16 exactly when torch's cpuinfo reports AMX-BF16 or
+    AVX512-BF16 (this project's Xeon: bf16; an AVX2-only EPYC: fp32)."""
+    import torch
+
+    from codesign.tcn import auto_precision
+
+    caps = torch._C._cpu._get_cpu_capability()
+    native = bool(caps["amx_bf16"] or caps["avx512_bf16"])
+    assert auto_precision("cpu") == ("bf16" if native else "fp32")

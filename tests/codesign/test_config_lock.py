@@ -28,11 +28,11 @@ def test_training_step_defaults_are_locked():
     """The fast training path is the default (docs/codesign.md, "Training throughput")."""
     for name in ("quick", "robot", "paper-sim", "study"):
         t = load_config(CONFIGS / f"{name}.toml").train
-        assert (t.precision, t.compile, t.threads) == ("bf16", False, 0), name
+        assert (t.precision, t.compile, t.threads) == ("auto", False, 0), name
     # the test suite's config pins one thread: results (and bit-identical resumes) must not
     # depend on the load of the machine the tests run on
     t = load_config(CONFIGS / "tiny.toml").train
-    assert (t.precision, t.compile, t.threads) == ("bf16", False, 1)
+    assert (t.precision, t.compile, t.threads) == ("auto", False, 1)
 
 
 @pytest.mark.parametrize(
