@@ -51,3 +51,31 @@ def nonnegative_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return v
+
+
+def comma_list(kind=float, *, allow_empty: bool = False):
+    """An argparse ``type=`` for a comma-separated list of ``kind`` (int or float): a tuple,
+    the token that does not parse named in the error; an empty list is refused unless
+    ``allow_empty``."""
+    what = "integers" if kind is int else "numbers"
+
+    def parse(text: str) -> tuple:
+        toks = [t.strip() for t in text.split(",")]
+        if toks == [""]:
+            if allow_empty:
+                return ()
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got nothing")
+        out = []
+        for tok in toks:
+            try:
+                v = kind(tok)
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f"expected comma-separated {what}, got {tok!r} in {text!r}"
+                ) from None
+            if not math.isfinite(v):
+                raise argparse.ArgumentTypeError(f"must be finite, got {tok!r} in {text!r}")
+            out.append(v)
+        return tuple(out)
+
+    return parse

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from optics.cliargs import positive_int
+from optics.cliargs import comma_list, positive_int
 
 from .train import _common, _load
 
@@ -14,21 +14,13 @@ def _ablate(args) -> int:
         tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES
     )
     variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
-    seeds = None
-    if args.seeds:
-        try:
-            seeds = tuple(int(v) for v in args.seeds.split(",") if v.strip())
-        except ValueError:
-            raise ValueError(
-                f"--seeds must be comma-separated integers, got {args.seeds!r}"
-            ) from None
     res = ablate(
         _load(args),
         args.out,
         tables=tables,
         variants=variants,
         height_ranges=HEIGHT_RANGES,
-        seeds=seeds,
+        seeds=args.seeds,
         progress=not args.no_progress,
         jobs=args.jobs,
     )
@@ -56,6 +48,7 @@ def register(sub) -> None:
     )
     a.add_argument(
         "--seeds",
+        type=comma_list(int),
         help="comma-separated training seeds, e.g. 0,1,2 (default: the config's seed); every "
         "seed trains on the same data (the data seed is the config's seed or [data] seed). "
         "Re-running the same command reuses finished (variant, seed) cells and resumes a "

@@ -4,20 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from optics.cliargs import comma_list
+
 from .train import _common, _load
-
-
-def _numbers(flag: str, text: str, kind=float) -> list:
-    """Comma-separated ints or floats, each named in the error when it does not parse."""
-    what = "integers" if kind is int else "numbers"
-    out = []
-    for tok in text.split(","):
-        tok = tok.strip()
-        try:
-            out.append(kind(tok))
-        except ValueError:
-            raise ValueError(f"{flag} must be comma-separated {what}, got {tok!r}") from None
-    return out
 
 
 def _curve(args) -> int:
@@ -27,10 +16,10 @@ def _curve(args) -> int:
     plan = plan_curve(
         _load(args),
         args.out,
-        windows=_numbers("--windows", args.windows, int),
+        windows=list(args.windows),
         schedules=[s.strip() for s in args.schedules.split(",")],
         override_sets=sets,
-        noise_scales=_numbers("--noise-scales", args.noise_scales) if args.noise_scales else (),
+        noise_scales=args.noise_scales,
         equal_steps=args.equal_steps,
     )
     print(plan_text(plan))
@@ -59,6 +48,7 @@ def register(sub) -> None:
     p.add_argument(
         "--windows",
         required=True,
+        type=comma_list(int),
         help="comma-separated training-set sizes, e.g. 375,750,1500,3000 (each at most the "
         "config's [data] n_train_windows at its scale)",
     )
@@ -77,6 +67,8 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--noise-scales",
+        type=comma_list(float),
+        default=(),
         help="comma-separated electronics-noise factors (e.g. 0.1,0) for signal-to-noise "
         "variants of the primary schedule at the largest size",
     )

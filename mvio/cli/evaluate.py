@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from optics.cliargs import nonnegative_float, nonnegative_int, positive_float, positive_int
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from e
+from optics.cliargs import (
+    comma_list,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 
 
 def register(subparsers) -> None:
@@ -51,11 +49,14 @@ def register(subparsers) -> None:
         help="moving duration of each trajectory, s",
     )
     p.add_argument(
-        "--rates", type=_ints, default=None, help="update rates in Hz among 1000,100,30,15"
+        "--rates",
+        type=comma_list(int),
+        default=None,
+        help="update rates in Hz among 1000,100,30,15",
     )
     p.add_argument(
         "--flow-resolutions",
-        type=_ints,
+        type=comma_list(int, allow_empty=True),
         default=None,
         help="camera resolutions for Table IV, e.g. 256,128,64 (empty: none)",
     )

@@ -198,9 +198,12 @@ def test_bad_seeds_are_rejected():
 def test_cli_rejects_malformed_seeds_without_a_traceback(tmp_path, capsys):
     from mvio.cli import main
 
-    rc = main(["ablate", "--config", "tiny", "--out", str(tmp_path / "a"), "--seeds", "0,x"])
-    assert rc == 2
-    assert "--seeds must be comma-separated integers, got '0,x'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["ablate", "--config", "tiny", "--out", str(tmp_path / "a"), "--seeds", "0,x"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--seeds: expected comma-separated integers, got 'x' in '0,x'" in err
+    assert "Traceback" not in err
     assert not (tmp_path / "a").exists()
 
 

@@ -27,7 +27,7 @@ CASES = {
     "windows-too-many": (["--windows", "8,17"], "17 training windows asked for"),
     "windows-not-int": (
         ["--windows", "8,x"],
-        "--windows must be comma-separated integers, got 'x'",
+        "--windows: expected comma-separated integers, got 'x' in '8,x'",
     ),
     "unknown-schedule": (["--windows", "8", "--schedules", "base,slow"], "unknown schedule 'slow'"),
     "override-unknown-key": (
@@ -43,7 +43,7 @@ CASES = {
         "missing.toml",
     ),
     "noise-scale-1": (["--windows", "8", "--noise-scales", "1"], "got 1.0"),
-    "noise-scale-word": (["--windows", "8", "--noise-scales", "low"], "got 'low'"),
+    "noise-scale-word": (["--windows", "8", "--noise-scales", "low"], "got 'low' in 'low'"),
 }
 
 
@@ -55,7 +55,8 @@ def test_bad_curve_requests_give_a_named_error_and_write_nothing(name, tmp_path)
     out = tmp_path / "out"
     rc, _, err = run_cli(BASE + ["--out", out] + [a.format(d=tmp_path) for a in extra])
     assert rc == 2, (name, err)
-    assert err.startswith("mvio curve: error: ") and "Traceback" not in err, err
+    # argparse's own refusals (a malformed list) print the usage above the message
+    assert err.splitlines()[-1].startswith("mvio curve: error: ") and "Traceback" not in err
     assert needle in err, (name, err)
     assert not out.exists()
 
