@@ -111,21 +111,26 @@ def test_decoder_windows_are_zero_mean_volts(cfg, ds):
 
 
 def test_cached_views_padded_to_a_common_grid_give_the_same_signals(cfg, ds):
+    import dataclasses
+
     from optics.simulator import prepare
 
+    # float64 views: padding must add exact zeros, and float32 sums of different lengths
+    # round differently on different CPUs (2e-7 on an AVX2 EPYC), which is not the question
+    opt = dataclasses.replace(cfg.optics, precision="float64")
     w = ds.windows["val"]
     mask = Mask(FIXED_GABOR)
     low = w.poses[:1].clone()
     low[..., 4] *= 0.15  # far below h_nom: a wider ground grid
     parts = [
-        prepare(p, g, mask, cfg.geometry, cfg.optics, cfg.illumination)
+        prepare(p, g, mask, cfg.geometry, opt, cfg.illumination)
         for p, g in ((low, w.grounds[:1]), (w.poses[1:2], w.grounds[1:2]))
     ]
     assert parts[0].grid_x.numel() != parts[1].grid_x.numel()
     both = D.concat_views(parts)
-    a = signals_from_prepared(both, mask, cfg.optics)
+    a = signals_from_prepared(both, mask, opt)
     for i, part in enumerate(parts):
-        b = signals_from_prepared(part, mask, cfg.optics)[0]
+        b = signals_from_prepared(part, mask, opt)[0]
         assert torch.allclose(a[i], b, rtol=1e-9, atol=1e-12)
     sel = D.PreparedSet(both).views([1])
-    assert torch.allclose(signals_from_prepared(sel, mask, cfg.optics)[0], a[1])
+    assert torch.allclose(signals_from_prepared(sel, mask, opt)[0], a[1])
