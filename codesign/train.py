@@ -206,9 +206,20 @@ def select_device(cfg: Config, local_rank: int = 0) -> torch.device:
     return torch.device("cpu")
 
 
+def cpu_model() -> str:
+    """The CPU's model name ("AMD EPYC", "Intel(R) Xeon(R) ..."): results differ between
+    CPUs (bf16 hardware, vector widths), so run records name it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:  # not Linux
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine_description(device: torch.device) -> str:
-    cpu = platform.processor() or platform.machine()
-    s = f"{platform.system()} {cpu}, {os.cpu_count()} CPU cores, torch {torch.__version__}"
+    s = f"{platform.system()} {cpu_model()}, {os.cpu_count()} CPU cores, torch {torch.__version__}"
     if device.type == "cuda":
         s += f", {torch.cuda.get_device_name(device)}"
     else:
