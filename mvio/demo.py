@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 import shutil
 import time
@@ -280,13 +281,15 @@ def _validation_table(val: dict) -> list[str]:
 
 
 def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tuple[Path, Path]:
+    from codesign.train import cpu_model
+
     cal = steps["calibration"]["result"]
     cod = steps["codesign"]["result"]
     odo = steps["odometry"]["result"]
     msk = steps["masks"]["result"]
     L = ["# Minimalist VIO: demo report", ""]
     L += [
-        f"Machine: {platform.processor() or platform.machine()} ({platform.system()}), "
+        f"Machine: {cpu_model()}, {os.cpu_count()} cores ({platform.system()}), "
         f"Python {platform.python_version()}. Demo scale: `{scale_name}`. Step times: "
         + ", ".join(f"{k} {timings[k]:.0f} s" for k in STEPS)
         + ".",
