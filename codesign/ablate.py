@@ -1036,18 +1036,17 @@ def ablation_markdown(res: dict) -> str:
         ("fixed_gabor", "freeform"),
         ("no_sine", "no_envelope", "analytic"),
     )
-    for gi, grp in enumerate(groups):
+    present = [[k for k in grp if k in res["ablation"]] for grp in groups]
+    for gi, grp in enumerate(g for g in present if g):
+        if gi:  # a blank row between groups, as the paper's rules
+            lines.append("| | | | |")
         for key in grp:
-            r = res["ablation"].get(key)
-            if r is None:
-                continue
+            r = res["ablation"][key]
             wall = np.mean([c.get("wall_s", 0.0) for c in r["seeds"].values()])
             lines.append(
                 f"| {VARIANTS[key]['label']} | {_ms(r['rmse_m_s'])} | {_ms(r['mae_m_s'])} | "
                 f"{wall:.0f} |"
             )
-        if gi < len(groups) - 1:
-            lines.append("| | | | |")
     lines.append("")
     lines.append("Train time: mean seconds per seed.")
     lines += comparisons_markdown(res)

@@ -363,3 +363,13 @@ def test_the_published_study_cells_keep_their_names():
         "streaming-s0-a1d4d90276eb",
         "fixed_gabor-s2-b9f9062ba5b9",
     }
+
+
+def test_a_subset_table_has_blank_rows_only_between_groups_it_shows(result):
+    _, res = result
+    sub = {**res, "ablation": {k: res["ablation"][k] for k in ("learned_gabor", "streaming")}}
+    table = [x for x in ablation_markdown(sub).splitlines() if x.startswith("| ")]
+    assert "| | | | |" not in table  # one group: no separator
+    full = [x for x in ablation_markdown(res).splitlines() if x.startswith("| ")]
+    blanks = [i for i, x in enumerate(full) if x == "| | | | |"]  # three groups, all shown
+    assert len(blanks) == 2 and all(full[i + 1] != "| | | | |" for i in blanks)
