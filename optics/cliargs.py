@@ -9,15 +9,17 @@ import argparse
 import math
 
 
-def _number(text: str, kind=float):
+def _number(text: str, kind=float, *, expected: str = "", within: str = ""):
+    """``text`` as a finite ``kind``; the error says what was ``expected`` (default: an
+    integer / a number) and, for a token of a list, the list it came from (``within``)."""
+    ctx = f" in {within!r}" if within else ""
     try:
         v = kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected {'an integer' if kind is int else 'a number'}, got {text!r}"
-        ) from None
+        what = expected or ("an integer" if kind is int else "a number")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}{ctx}") from None
     if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}{ctx}")
     return v
 
 
@@ -65,17 +67,7 @@ def comma_list(kind=float, *, allow_empty: bool = False):
             if allow_empty:
                 return ()
             raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got nothing")
-        out = []
-        for tok in toks:
-            try:
-                v = kind(tok)
-            except ValueError:
-                raise argparse.ArgumentTypeError(
-                    f"expected comma-separated {what}, got {tok!r} in {text!r}"
-                ) from None
-            if not math.isfinite(v):
-                raise argparse.ArgumentTypeError(f"must be finite, got {tok!r} in {text!r}")
-            out.append(v)
-        return tuple(out)
+        expected = f"comma-separated {what}"
+        return tuple(_number(t, kind, expected=expected, within=text) for t in toks)
 
     return parse
