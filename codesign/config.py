@@ -331,16 +331,20 @@ class Config:
     def identity(self) -> str:
         """The resolved config as TOML without the settings that cannot change a result:
         ``[synth]``'s ground and attitude settings on flat, still ground (``inert_fields``),
-        and the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` and
-        ``[train] precision`` for a streaming decoder). Content hashes of runs and cells
-        are taken over this text, so a TCN cell keeps its hash when only the streaming
-        decoder's architecture changes, and any setting that does act is part of it."""
+        the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` and
+        ``[train] precision`` for a streaming decoder), and the streaming decoder's training
+        settings at the values that train it as before they existed
+        (:meth:`codesign.streaming.StreamingSettings.inert_fields`). Content hashes of runs
+        and cells are taken over this text, so a TCN cell keeps its hash when only the
+        streaming decoder's settings change, and any setting that does act is part of it."""
         d = self.resolved().to_dict()
         for k in self.synth.inert_fields():
             d["synth"].pop(k, None)
         d.pop("tcn" if self.decoder == "streaming" else "streaming", None)
         if self.decoder == "streaming":  # the precision is the TCN's
             d["train"].pop("precision", None)
+            for k in self.streaming.inert_fields():
+                d["streaming"].pop(k, None)
         return dumps_toml(d)
 
     def save(self, path: str | Path) -> Path:

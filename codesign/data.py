@@ -152,6 +152,8 @@ class Windows:
         mosaic_seed: (N,) seed of each window's mosaic.
         terrain: N height fields (the window's trajectory's), or None: flat ground.
         attitude: (N, T, 2) float64 chassis (pitch_rad, roll_rad), or None: level.
+        speed: (N, T) float64 true forward speed at every sample, m/s (what ``target`` and
+            ``target_rev`` average; :func:`targets_at` reads it), or None: not kept.
     """
 
     poses: torch.Tensor
@@ -164,6 +166,7 @@ class Windows:
     mosaic_seed: np.ndarray
     terrain: list[HeightField] | None = None
     attitude: torch.Tensor | None = None
+    speed: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.poses.shape[0])
@@ -185,6 +188,7 @@ class Windows:
             self.mosaic_seed[idx],
             None if self.terrain is None else [self.terrain[i] for i in idx],
             None if self.attitude is None else self.attitude[t],
+            None if self.speed is None else self.speed[t],
         )
 
     def record(self) -> dict:
@@ -230,6 +234,7 @@ def make_windows(
     poses = np.empty((n, window, 5))
     target = np.empty(n)
     target_rev = np.empty(n)
+    speed = np.empty((n, window))
     atts = [chassis_attitude(trajs[i]) for i in traj_ids]
     shaped = any(a is not None for a in atts)
     attitude = np.zeros((n, window, 2)) if shaped else None
@@ -250,6 +255,7 @@ def make_windows(
         if shaped and atts[w] is not None:
             attitude[j] = atts[w][sl]
         v = speeds[w][sl]
+        speed[j] = v
         target[j] = v[-span:].mean()
         target_rev[j] = -v[:span].mean()
     grounds = [TileMosaic(tuple(textures), tile_m, int(s)) for s in mseed]
@@ -264,6 +270,7 @@ def make_windows(
         mseed.astype(np.int64),
         None if terrains is None else [terrains[traj_ids[w]] for w in which],
         None if attitude is None else torch.from_numpy(attitude),
+        torch.from_numpy(speed),
     )
 
 
@@ -439,6 +446,32 @@ def targets(windows: Windows, idx, flip: torch.Tensor | None = None) -> torch.Te
     if flip is not None:
         t = torch.where(flip, windows.target_rev[idx], t)
     return t.float()
+
+
+def targets_at(
+    windows: Windows, idx, ends, span: int, flip: torch.Tensor | None = None
+) -> torch.Tensor:
+    """(B, K) float32 targets of windows ``idx`` at the samples ``ends`` (K indices into the
+    window): the mean forward speed over the ``span`` samples ending at each, as
+    :func:`targets` is at the last sample. A reversed window (``flip``) runs backwards, so its
+    target at sample e is minus the mean over original samples T-1-e .. T-1-e+span-1."""
+    if windows.speed is None:
+        raise DataError("these windows keep no per-sample speed: targets inside the window need it")
+    v = windows.speed[torch.as_tensor(idx, dtype=torch.long)]  # (B, T)
+    T = v.shape[1]
+    e = torch.as_tensor(ends, dtype=torch.long)
+    if e.ndim != 1 or len(e) == 0 or int(e.min()) < span - 1 or int(e.max()) > T - 1:
+        raise DataError(
+            f"target samples must lie in [{span - 1}, {T - 1}] (span {span}, window {T}), "
+            f"got {e.tolist()}"
+        )
+    c = torch.nn.functional.pad(v.cumsum(dim=1), (1, 0))  # c[:, i] = sum of v[:, :i]
+    fwd = (c[:, e + 1] - c[:, e + 1 - span]) / span
+    r0 = T - 1 - e  # first original sample of the mirrored span
+    rev = -(c[:, r0 + span] - c[:, r0]) / span
+    if flip is None:
+        return fwd.float()
+    return torch.where(flip[:, None], rev, fwd).float()
 
 
 def reversal_flags(n: int, prob: float, generator: torch.Generator) -> torch.Tensor:

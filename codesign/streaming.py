@@ -66,6 +66,15 @@ class StreamingSettings:
         highpass_tau_s: time constant of the DC tracker, s, in [0.01, 10] (cut-off
             1 / (2 pi tau): 0.8 Hz at 0.2 s, i.e. 13 mm/s at the robot's 60 cycles/m).
         rate_hz: sample rate of the update, Hz (the decoder rate, 1 kHz).
+        supervise_every_s: training only. 0 (default): the loss is taken at the window's
+            last sample, as the TCN's. > 0: also every ``supervise_every_s`` before it, back
+            to ``supervise_from_s`` after the window's start, each against the mean speed
+            over the span ending there (the same windows, more targets per window), equally
+            weighted. In (0, 10] s.
+        supervise_from_s: the first supervised sample's time after the window's start, s, in
+            [0, 10] (a burn-in for the DC tracker, the bank and the GRU state).
+        lr: Adam learning rate of the streaming decoder's weights, >= 0 (0: ``[train] lr``,
+            the TCN's).
     """
 
     frontend: str = "quadrature_bank"
@@ -74,6 +83,9 @@ class StreamingSettings:
     head_hidden: int = 32
     highpass_tau_s: float = 0.2
     rate_hz: float = 1000.0
+    supervise_every_s: float = 0.0
+    supervise_from_s: float = 0.3
+    lr: float = 0.0
 
     def __post_init__(self) -> None:
         if self.frontend not in FRONTENDS:
@@ -98,11 +110,32 @@ class StreamingSettings:
             )
         if not 1.0 <= self.rate_hz <= 1e6:
             raise ValueError(f"streaming rate_hz must be in [1, 1e6], got {self.rate_hz!r}")
+        if not (self.supervise_every_s == 0 or 0 < self.supervise_every_s <= 10.0):
+            raise ValueError(
+                "streaming supervise_every_s must be 0 (last sample only) or in (0, 10] s, got "
+                f"{self.supervise_every_s!r}"
+            )
+        if not 0 <= self.supervise_from_s <= 10.0:
+            raise ValueError(
+                f"streaming supervise_from_s must be in [0, 10] s, got {self.supervise_from_s!r}"
+            )
+        if not (self.lr >= 0 and math.isfinite(self.lr)):
+            raise ValueError(f"streaming lr must be >= 0 (0: [train] lr), got {self.lr!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["bank_taus_s"] = list(self.bank_taus_s)
         return d
+
+    def inert_fields(self) -> tuple[str, ...]:
+        """Training settings that leave the trained decoder as it was before they existed:
+        ``lr = 0`` (it is ``[train] lr``, which the config holds) and the supervision pair
+        when only the last sample is supervised. :meth:`codesign.config.Config.identity`
+        leaves them out, so cells trained before them keep their content hashes."""
+        out = ("lr",) if self.lr == 0 else ()
+        if self.supervise_every_s == 0:
+            out += ("supervise_every_s", "supervise_from_s")
+        return out
 
     @property
     def n_bank(self) -> int:
@@ -118,6 +151,17 @@ class StreamingSettings:
     @property
     def state_size(self) -> int:
         return 4 + self.n_bank + self.hidden
+
+    def supervision_ends(self, window: int, span: int) -> tuple[int, ...]:
+        """Samples of a ``window``-sample training window where the loss is taken, ascending
+        and ending at the last; none before ``supervise_from_s`` or before a full target
+        ``span`` (the last sample always)."""
+        last = window - 1
+        if self.supervise_every_s == 0:
+            return (last,)
+        every = max(1, round(self.supervise_every_s * self.rate_hz))
+        first = max(round(self.supervise_from_s * self.rate_hz), span - 1)
+        return tuple(range(last, first - 1, -every))[::-1] or (last,)
 
     @property
     def bank_alphas(self) -> tuple[float, ...]:
@@ -286,9 +330,14 @@ class StreamingDecoder(nn.Module):
         self.feature_shift.copy_(u.mean(0))
         self.feature_gain.copy_(1.0 / u.std(0).clamp(min=1e-3))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, ends=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(speed, logvar) at the window's last sample, (B,); or at the samples ``ends``
+        (K indices), (B, K)."""
         speed, logvar, _ = self.run(x)
-        return speed[:, -1], logvar[:, -1]
+        if ends is None:
+            return speed[:, -1], logvar[:, -1]
+        e = torch.as_tensor(ends, dtype=torch.long, device=speed.device)
+        return speed[:, e], logvar[:, e]
 
     def step(
         self, x: torch.Tensor, state: torch.Tensor

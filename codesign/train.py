@@ -138,9 +138,12 @@ class CodesignModel(nn.Module):
             return signals_from_prepared(source, self.mask, self.optics)
         return source
 
-    def forward(self, source, flip=None, generator=None):
+    def forward(self, source, flip=None, generator=None, ends=None):
+        """(speed, logvar) at each window's last sample (B,), or, for a streaming decoder, at
+        the samples ``ends`` (B, K)."""
         x = D.to_windows(self.optical(source), self.electronics, generator=generator, flip=flip)
-        return self.decoder(x.to(self.tcn.input_scale.device))
+        x = x.to(self.tcn.input_scale.device)
+        return self.decoder(x) if ends is None else self.decoder(x, ends)
 
 
 # ------------------------------------------------------------------------- distributed
@@ -361,13 +364,16 @@ def training_step(
     grad_clip: float = 0.0,
     mask_params=(),
     dist: Dist = Dist(),
+    ends=None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One optimisation step: simulator mask part, TCN, loss, backward, clip, Adam.
 
     The loss (Gaussian NLL, or MSE when ``nll`` is False) is computed in float32 from the
-    TCN's float32 outputs whatever its precision. Returns the detached (loss, speed).
+    TCN's float32 outputs whatever its precision, over every target: (B,) at the windows'
+    last samples, or (B, K) at the samples ``ends`` (a streaming decoder's supervision).
+    Returns the detached (loss, speed), speed shaped like the target.
     """
-    speed, logvar = model(source, flip, noise_generator)
+    speed, logvar = model(source, flip, noise_generator, ends)
     s_scale = float(model.tcn.speed_scale)
     if nll:
         loss = gaussian_nll(speed, logvar, target, s_scale)
@@ -809,15 +815,22 @@ def train(
     if tr.compile:
         model.decoder = torch.compile(model.decoder)
     mask_params = [p for p in model.mask.parameters() if p.requires_grad]
+    decoder_lr = tr.lr
+    ends = None  # the samples of a window where the loss is taken (None: the last only)
+    if cfg.decoder == "streaming":
+        decoder_lr = cfg.streaming.lr or tr.lr
+        span = int(round(cfg.data.target_span_s * 1000.0))
+        e = cfg.streaming.supervision_ends(cfg.data.window_samples, span)
+        ends = e if len(e) > 1 else None
     groups = [
-        {"params": list(model.tcn.parameters()), "lr": tr.lr, "weight_decay": tr.weight_decay}
+        {"params": list(model.tcn.parameters()), "lr": decoder_lr, "weight_decay": tr.weight_decay}
     ]
     if mask_params:
         groups.append({"params": mask_params, "lr": tr.mask_lr, "weight_decay": 0.0})
     opt = torch.optim.Adam(groups)
     if ckpt is not None:
         opt.load_state_dict(ckpt["optimizer"])
-    base_lrs = [tr.lr, tr.mask_lr][: len(groups)]
+    base_lrs = [decoder_lr, tr.mask_lr][: len(groups)]
 
     n_local = len(train_sd)
     if d.world > 1:  # every process takes the same number of steps: the smallest shard's
@@ -886,7 +899,10 @@ def train(
             g_noise = _generator(_seed(cfg.seed, d.rank, step, "noise"), _CPU)
             torch.manual_seed(_seed(cfg.seed, d.rank, step, "dropout"))
             flip = D.reversal_flags(len(idx), cfg.data.reverse_prob, g_cpu)
-            target = D.targets(train_sd.windows, idx, flip).to(device)
+            if ends is None:
+                target = D.targets(train_sd.windows, idx, flip).to(device)
+            else:
+                target = D.targets_at(train_sd.windows, idx, ends, span, flip).to(device)
             fac = _lr_factor(step, total, tr.lr_decay)
             for gi, grp in enumerate(opt.param_groups):
                 grp["lr"] = base_lrs[gi] * fac
@@ -901,8 +917,11 @@ def train(
                 grad_clip=tr.grad_clip,
                 mask_params=mask_params,
                 dist=d,
+                ends=ends,
             )
             step += 1
+            if ends is not None:  # the logged error is the last sample's, as evaluated
+                speed, target = speed[:, -1], target[:, -1]
             rmse = float(torch.sqrt(((speed - target) ** 2).mean()))
             pbar.update(1)
             pbar.set_postfix(loss=f"{loss.item():.4f}", rmse=f"{rmse:.4f}")

@@ -31,6 +31,31 @@ def test_windows_shapes_and_targets(cfg, ds):
         assert np.allclose(w.poses[j, :, 1].numpy(), tr.x_m[w.start[j] : w.start[j] + 1000])
 
 
+def test_targets_inside_the_window_are_span_means_of_the_trajectory_speed(cfg, ds):
+    trajs, _ = D.load_trajectories(cfg)
+    w = ds.windows["train"]
+    idx = torch.arange(6)
+    flip = torch.tensor([False, True, False, True, True, False])
+    ends = [99, 250, 640, 999]
+    got = D.targets_at(w, idx, ends, 100, flip).double()
+    for r, j in enumerate(idx.tolist()):
+        v = trajs[int(w.traj[j])].extra["v_fwd"][w.start[j] : w.start[j] + 1000]
+        if flip[r]:  # the window played backwards: time reversed, speed negated
+            v = -v[::-1]
+        for c, e in enumerate(ends):
+            assert got[r, c].item() == pytest.approx(v[e - 99 : e + 1].mean(), abs=1e-6)
+    # at the last sample they are the windows' own targets
+    last = D.targets_at(w, idx, [999], 100, flip)[:, 0]
+    assert torch.allclose(last, D.targets(w, idx, flip), atol=1e-6)
+    for bad in ([98], [1000], []):
+        with pytest.raises(D.DataError, match="target samples must lie in"):
+            D.targets_at(w, idx, bad, 100)
+    with pytest.raises(D.DataError, match="per-sample speed"):
+        D.targets_at(
+            D.Windows(*[getattr(w, f) for f in D.Windows.__dataclass_fields__][:-1]), idx, ends, 100
+        )
+
+
 def test_split_by_texture_and_trajectory_is_disjoint_and_recorded(ds):
     tex = ds.split["textures"]
     trj = ds.split["trajectories"]

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import onnx
 import pytest
+import tomllib
 import torch
 
 from codesign import stream_ref as R
@@ -147,6 +148,61 @@ def test_feature_norm_standardises_the_training_features():
     v = seen[0].reshape(-1, dec.settings.n_features).double()
     assert torch.allclose(v.mean(0), torch.zeros_like(v[0]), atol=1e-4)
     assert torch.allclose(v.std(0), torch.ones_like(v[0]), atol=1e-3)
+
+
+def test_supervision_samples_and_the_training_options():
+    assert StreamingSettings().supervision_ends(1000, 100) == (999,)
+    s = StreamingSettings(supervise_every_s=0.1, supervise_from_s=0.3)
+    assert s.supervision_ends(1000, 100) == (399, 499, 599, 699, 799, 899, 999)
+    # never before a full target span, always the last sample
+    assert StreamingSettings(supervise_every_s=0.05, supervise_from_s=0.0).supervision_ends(
+        300, 100
+    ) == (99, 149, 199, 249, 299)
+    assert StreamingSettings(supervise_every_s=0.1, supervise_from_s=5.0).supervision_ends(
+        1000, 100
+    ) == (999,)
+    for kw, msg in (
+        ({"supervise_every_s": -0.1}, "supervise_every_s"),
+        ({"supervise_from_s": 11.0}, "supervise_from_s"),
+        ({"lr": -1e-3}, "lr must be >= 0"),
+        ({"lr": math.nan}, "lr must be >= 0"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            StreamingSettings(**kw)
+    # at their defaults these settings leave a cell's identity (content hash) as it was
+    # before they existed; set, they are part of it
+    base = variant_config(load_config("tiny"), "streaming")
+    keys = set(tomllib.loads(base.identity())["streaming"])
+    assert keys.isdisjoint({"supervise_every_s", "supervise_from_s", "lr"}) and "hidden" in keys
+    c = base.with_section("streaming", supervise_every_s=0.1, lr=3e-3)
+    table = tomllib.loads(c.identity())["streaming"]
+    assert (table["supervise_every_s"], table["supervise_from_s"], table["lr"]) == (0.1, 0.3, 3e-3)
+
+
+def test_supervision_inside_the_window_and_its_own_learning_rate(tmp_path):
+    """A streaming run with supervision every 0.02 s takes its loss on every target (the
+    training rows' loss is the mean NLL over them) and its decoder gets [streaming] lr."""
+    cfg = load_config("tiny").replace(decoder="streaming")
+    cfg = cfg.with_section(
+        "streaming", hidden=8, head_hidden=4, lr=4e-3, supervise_every_s=0.02, supervise_from_s=0.9
+    )
+    cfg = cfg.with_section("train", epochs=1, lr_decay=1.0, log_every=1, mse_warmup_steps=0)
+    res = train(cfg, tmp_path / "run", progress=False, stop_after_steps=1, evaluate_test=False)
+    rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    row = dict(zip(head, rows[1].split(",")))
+    assert float(row["lr"]) == pytest.approx(4e-3)
+    assert float(row["mask_lr"]) == pytest.approx(cfg.train.mask_lr)
+    dec = res.model.tcn.eval()
+    x = torch.from_numpy(_quadrature(n=1000, b=2))
+    ends = cfg.streaming.supervision_ends(1000, 100)
+    assert ends == (919, 939, 959, 979, 999)
+    with torch.no_grad():
+        sp, lv, _ = dec.run(x)
+        sp_e, lv_e = dec(x, ends)
+        sp_1, _ = dec(x)
+    assert sp_e.shape == (2, 5) and torch.equal(sp_e, sp[:, list(ends)])
+    assert torch.equal(lv_e, lv[:, list(ends)]) and torch.equal(sp_1, sp[:, -1])
 
 
 def test_decoder_option_is_validated_and_round_trips():
