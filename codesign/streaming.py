@@ -26,7 +26,9 @@ State (B, S): [m (2), z_{t-1} (2), (bank: Re P (K), Im P (K), E (K)), h (hidden)
 at the start of a window or a stream. Training runs the same recurrence over a 1000-sample
 window (the DC tracker and the bank as exact blocked linear recurrences, the GRU through
 ``nn.GRU``) and takes the output at the window's last sample, which is what the TCN's
-target (mean speed over the last 0.1 s) is compared with. ``step`` is the single update
+target (mean speed over the last 0.1 s) is compared with; with ``supervise_every_s`` > 0
+also at earlier samples (``forward(x, ends)``), each against the mean speed over the span
+ending there. ``step`` is the single update
 (what the ONNX graph holds); tests check that running ``step`` sample by sample equals
 ``run`` over the window.
 

@@ -1,0 +1,89 @@
+"""Where a trained decoder's held-out error comes from (issue 16): speed, steadiness, texture.
+
+    PYTHONPATH=. python benchmarks/decoder_errors.py RUN [RUN ...]
+
+For each run folder (a TCN or a streaming decoder, e.g. the cells of ``mvio ablate``) the
+held-out test windows are decoded exactly as the run's final evaluation decoded them
+(:func:`codesign.train.heldout_windows`), and the error is split by the true speed and by
+whether the robot moved steadily through the whole window (forward speed within 0.02 m/s of
+the target over all 1000 samples, |target| > 0.05 m/s). For the steady windows it also
+prints what the signals themselves allow a phase-rate estimator: the quadrature phase
+advance over each 0.1 s block of the window (z = s_cos + i s_sin, amplitude weighted, as
+Kay's estimator and the streaming front end take it) should be constant at constant speed;
+its coefficient of variation across the ten blocks, median over windows, is the spread of
+the local carrier frequency that the texture under the mask imposes.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from codesign import data as D
+from codesign.train import heldout_windows, load_trained_run
+
+STEADY_M_S = 0.02  # the window's speed range below which it counts as steady
+MOVING_M_S = 0.05
+BLOCK = 100  # samples: the target's span
+
+
+def block_phase_advance(x: np.ndarray, block: int = BLOCK) -> np.ndarray:
+    """(B, T // block) amplitude-weighted phase advance, rad per block, of (B, 2, T) pairs:
+    arg sum_t z_t conj(z_{t-1}) times the samples per block (the per-sample step, scaled)."""
+    z = x[:, 0] + 1j * x[:, 1]
+    p = z[:, 1:] * np.conj(z[:, :-1])
+    n = p.shape[1] // block
+    return np.angle(p[:, : n * block].reshape(len(p), n, block).sum(-1)) * block
+
+
+def report(run: Path) -> None:
+    cfg, model = load_trained_run(run)
+    x, target = heldout_windows(run)
+    speed = D.build_dataset(cfg, splits=("test",)).windows["test"].speed.numpy()
+    model.eval()
+    with torch.no_grad():
+        pred = model.tcn(torch.from_numpy(x))[0].double().numpy()
+    err = pred - target
+    a = np.abs(target)
+    steady = (np.ptp(speed, axis=1) < STEADY_M_S) & (a > MOVING_M_S)
+
+    def rmse(m) -> str:
+        return f"{np.sqrt(np.mean(err[m] ** 2)):.4f} (n {int(m.sum())})"
+
+    print(f"{run} ({cfg.decoder}): test RMSE {rmse(np.ones_like(a, bool))} m/s")
+    print(
+        f"  |v| < 0.02: {rmse(a < 0.02)}; 0.02-0.2: {rmse((a >= 0.02) & (a < 0.2))}; "
+        f">= 0.2: {rmse(a >= 0.2)}"
+    )
+    moving = a > MOVING_M_S
+    rel = np.abs(err[moving] / target[moving])
+    print(
+        f"  moving (|v| > {MOVING_M_S}): median |error| / |v| {np.median(rel):.3f}, "
+        f"90th percentile {np.quantile(rel, 0.9):.3f}"
+    )
+    if steady.any():
+        adv = block_phase_advance(x[steady])
+        cv = np.abs(adv.std(1) / adv.mean(1))
+        rel_s = np.abs(err[steady] / target[steady])
+        print(
+            f"  steady windows: RMSE {rmse(steady)} m/s, median |error| / |v| "
+            f"{np.median(rel_s):.3f}; phase advance per 0.1 s block varies by "
+            f"{np.median(cv):.3f} (median coefficient of variation over the window)"
+        )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="trained run folders")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    for r in args.runs:
+        report(r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
