@@ -11,7 +11,10 @@ prints what the signals themselves allow a phase-rate estimator: the quadrature 
 advance over each 0.1 s block of the window (z = s_cos + i s_sin, amplitude weighted, as
 Kay's estimator and the streaming front end take it) should be constant at constant speed;
 its coefficient of variation across the ten blocks, median over windows, is the spread of
-the local carrier frequency that the texture under the mask imposes.
+the local carrier frequency that the texture under the mask imposes. Last, the error a
+phase-rate estimator with one best gain (the median phase advance per m/s over the steady
+windows) would make from the window's last 0.1 s and from the whole window: what averaging
+over the window is worth at constant speed.
 """
 
 from __future__ import annotations
@@ -73,6 +76,13 @@ def report(run: Path) -> None:
             f"{np.median(rel_s):.3f}; phase advance per 0.1 s block varies by "
             f"{np.median(cv):.3f} (median coefficient of variation over the window)"
         )
+        for label, n in (("last 0.1 s", 1), ("whole window", adv.shape[1])):
+            r = adv[:, -n:].mean(1) / target[steady]  # rad per block per m/s
+            dev = np.abs(r / np.median(r) - 1.0)
+            print(
+                f"  phase-rate estimate at one best gain from the {label}: median "
+                f"|error| / |v| {np.median(dev):.3f}"
+            )
 
 
 def main(argv=None) -> int:

@@ -351,7 +351,9 @@ def test_the_published_study_cells_keep_their_names():
     """README's study tables come from these cell folders (runs/study/runs/...): the same
     command must find them again, so their content hashes are locked here. (They changed
     once, when the identity dropped the table of the decoder not trained; the cells of
-    the 2026-12-15 study were ``learned_gabor-s1-cd7cc615b18f`` etc.)"""
+    the 2026-12-15 study were ``learned_gabor-s1-cd7cc615b18f`` etc. The streaming cells
+    changed again with the study's own streaming recipe, ``[streaming]`` in study.toml:
+    the earlier 5-seed table's were ``streaming-s0-a1d4d90276eb`` etc.)"""
     # computed on the AMX Xeon, where precision "auto" is bf16
     cfg = load_config("study").with_section("train", precision="bf16").resolved()
     names = {
@@ -360,7 +362,7 @@ def test_the_published_study_cells_keep_their_names():
     }
     assert names == {
         "learned_gabor-s1-b1d0be4ead59",
-        "streaming-s0-a1d4d90276eb",
+        "streaming-s0-fe12705dcaeb",
         "fixed_gabor-s2-b9f9062ba5b9",
     }
 

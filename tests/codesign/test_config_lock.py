@@ -61,6 +61,10 @@ def test_study_config_is_locked():
     assert (c.train.epochs, c.train.batch_size, c.train.lr, c.train.loss) == (24, 16, 1e-3, "nll")
     assert c.data.window_samples == 1000 and c.data.target_span_s == 0.1
     assert c.data.seed == -1 and c.data_seed == 0
+    # the streaming decoder's own recipe (docs/decoder.md); the 64-unit bank GRU otherwise
+    st = c.streaming
+    assert (st.lr, st.supervise_every_s, st.supervise_from_s) == (3e-3, 0.1, 0.3)
+    assert (st.frontend, st.bank_taus_s, st.hidden) == ("quadrature_bank", (0.01, 0.03, 0.1), 64)
 
 
 def test_every_shipped_config_uses_the_published_gain():
