@@ -175,6 +175,19 @@ def init_distributed(device: torch.device) -> Dist:
     return Dist(dist.get_rank(), dist.get_world_size(), local)
 
 
+def close_distributed(d: Dist) -> None:
+    """Leave the process group once every rank is done. Left to interpreter exit, gloo's
+    threads can outlive it and abort the process (SIGABRT, "terminate called without an
+    active exception") after a run that finished."""
+    if d.world <= 1:
+        return
+    import torch.distributed as dist
+
+    if dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+
+
 def _all_reduce(t: torch.Tensor, d: Dist, op: str = "sum") -> torch.Tensor:
     if d.world == 1:
         return t
@@ -955,6 +968,7 @@ def train(
     if step >= total:
         metrics = _finish(cfg, out, model, splits, device, d, ds, step, t_start, evaluate_test)
     log.close()
+    close_distributed(d)
     return TrainResult(out, metrics, model, step)
 
 
