@@ -195,6 +195,11 @@ class DataSection:
         if self.builtin_seeds_per_family < 1:
             raise ConfigError("[data] builtin_seeds_per_family must be >= 1")
 
+    @property
+    def target_span_samples(self) -> int:
+        """The target's span in window samples (1 kHz)."""
+        return int(round(self.target_span_s * 1000.0))
+
 
 @dataclass(frozen=True)
 class TrainSection:

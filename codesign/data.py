@@ -305,7 +305,7 @@ def build_dataset(
     hr = d.height_range_frac if height_range is None else height_range
     thr = d.test_height_range_frac if test_height_range is None else test_height_range
     counts = {"train": d.n_train_windows, "val": d.n_val_windows, "test": d.n_test_windows}
-    span = int(round(d.target_span_s * 1000.0))
+    span = d.target_span_samples
     out = {}
     for s in splits:
         out[s] = make_windows(

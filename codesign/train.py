@@ -832,7 +832,7 @@ def train(
     ends = None  # the samples of a window where the loss is taken (None: the last only)
     if cfg.decoder == "streaming":
         decoder_lr = cfg.streaming.lr or tr.lr
-        span = int(round(cfg.data.target_span_s * 1000.0))
+        span = cfg.data.target_span_samples
         e = cfg.streaming.supervision_ends(cfg.data.window_samples, span)
         ends = e if len(e) > 1 else None
     groups = [

@@ -180,8 +180,9 @@ def test_supervision_samples_and_the_training_options():
 
 
 def test_supervision_inside_the_window_and_its_own_learning_rate(tmp_path):
-    """A streaming run with supervision every 0.02 s takes its loss on every target (the
-    training rows' loss is the mean NLL over them) and its decoder gets [streaming] lr."""
+    """A streaming run with supervision every 0.02 s trains (its targets inside the window
+    line up with the decoder's outputs at those samples), its decoder gets [streaming] lr
+    and the mask keeps [train] mask_lr."""
     cfg = load_config("tiny").replace(decoder="streaming")
     cfg = cfg.with_section(
         "streaming", hidden=8, head_hidden=4, lr=4e-3, supervise_every_s=0.02, supervise_from_s=0.9
