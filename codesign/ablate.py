@@ -273,7 +273,7 @@ def train_cell(vcfg: Config, run_dir: Path, ds, prep_fn, progress: bool) -> floa
     return float(res.metrics.get("wall_s", time.time() - t0))
 
 
-def _predict_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config) -> np.ndarray:
+def predict_run(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config) -> np.ndarray:
     """Per-window speed of a trained model with the cell's seeded evaluation noise (the same
     draws as the training's own test evaluation)."""
     sd = SplitData(windows, prepared, None)
@@ -284,7 +284,7 @@ def _predict_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Conf
 
 
 def _eval_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config) -> dict:
-    return error_stats(_predict_model(model, windows, prepared, cfg), windows.target.numpy())
+    return error_stats(predict_run(model, windows, prepared, cfg), windows.target.numpy())
 
 
 def _analytic(cfg: Config, ds: D.Dataset, prep: dict) -> tuple[dict, np.ndarray]:
@@ -316,7 +316,7 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
     else:
         wall = train_cell(vcfg, d, ds, prep_fn, progress)
         m = json.loads((d / "metrics.json").read_text())
-        pred = _predict_model(load_trained_model(d), ds.windows["test"], prep_fn()["test"], vcfg)
+        pred = predict_run(load_trained_model(d), ds.windows["test"], prep_fn()["test"], vcfg)
         extra = {"val": m["val"], "mask": m.get("mask"), "wall_s": wall}
     d.mkdir(parents=True, exist_ok=True)
     cell = {

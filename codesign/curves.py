@@ -31,19 +31,21 @@ Folders and resuming: each run lives in ``OUT/runs/<schedule>-n<N>[-noise<q>]-s<
 (:func:`codesign.ablate.cell_dir`: ``hash`` is the content hash of its resolved config,
 whose ``name`` records the subset, ``<config>/curve/<schedule>/n<N>of<N_full>[/noise<q>]``).
 The run is trained or continued by :func:`codesign.ablate.train_cell`; ``curve_cell.json``
-(the train-set errors and the config hash, written atomically) marks it complete. Rerunning
-the same command reuses complete runs, continues interrupted ones from their checkpoint and
-trains the rest. ``mvio train --resume`` refuses a subset run (its config alone rebuilds
-other windows; :func:`codesign.train.train` compares them with the checkpoint's split):
-resume it by rerunning the curve command. The run on all the windows is the config's own
-data set, which ``mvio train --resume`` can continue too.
+(the train-set errors, the per-window test errors and the config hash, written atomically)
+marks it complete. Rerunning the same command reuses complete runs, continues interrupted
+ones from their checkpoint and trains the rest. ``mvio train --resume`` refuses a subset
+run (its config alone rebuilds other windows; :func:`codesign.train.train` compares them
+with the checkpoint's split): resume it by rerunning the curve command. The run on all the
+windows is the config's own data set, which ``mvio train --resume`` can continue too.
 
 Outputs, written atomically (``curves.json`` and ``curves.md`` after every run that trained
 anything, the figures at the end or on an interruption; ``complete`` in ``curves.json`` and
 the first line of ``curves.md`` say whether every run is done): ``curves.json`` (every run's
 validation curve from its ``log.csv`` through :func:`codesign.train.read_log`, best / last
-validation, train, test RMSE, wall time, the verdict), ``curves.md`` (the table and the
-verdict with its rule), ``curve_steps.png`` (validation RMSE against steps, one line per
+validation, train, test RMSE with a bootstrap interval over the test windows, wall time,
+every other run's paired test-RMSE difference to the primary schedule's run at its size
+with its interval (:func:`test_differences`), the verdict), ``curves.md`` (the tables and
+the verdict with its rule), ``curve_steps.png`` (validation RMSE against steps, one line per
 run, log y) and ``curve_windows.png`` (final validation / test RMSE against training
 windows, log-log, with the paper's 0.004 m/s).
 """
@@ -63,8 +65,9 @@ import torch
 from optics.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
 
 from . import data as D
-from .ablate import cell_dir, cell_hash, read_cell, train_cell
+from .ablate import cell_dir, cell_hash, predict_run, read_cell, train_cell
 from .config import Config, ConfigError, config_from_dict
+from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
 from .train import (
     CHECKPOINT,
     Dist,
@@ -79,6 +82,9 @@ from .train import (
 PAPER_RMSE_M_S = 0.004
 """Held-out speed RMSE of the paper's robot model (Sec. V-C), m/s."""
 CELL_FILE = "curve_cell.json"
+TEST_ERR = "test_err_m_s"
+"""Key of a curve cell's per-window test errors (prediction - target, m/s), drawn with the
+run's seeded evaluation noise, the draws of its own test evaluation in ``metrics.json``."""
 PLATEAU_TOL = 0.05
 """A run has reached a plateau when its validation RMSE is within this fraction above it."""
 OVERRIDE_TABLES = ("train", "tcn", "streaming", "electronics")
@@ -402,20 +408,31 @@ class _Data:
 
 
 def _complete(r: CurveRun, data: _Data, progress: bool) -> tuple[dict, str]:
-    """Train / continue / reuse one run; its curve cell and what was done."""
+    """Train / continue / reuse one run; its curve cell and what was done.
+
+    A cell written before cells held the per-window test errors (:data:`TEST_ERR`) is
+    completed from the run's checkpoint, without training (action ``evaluated``)."""
     h = cell_hash(r.config)
     cell = read_cell(r.run_dir / CELL_FILE, h)
-    if cell is not None:
+    if cell is not None and TEST_ERR in cell:
         return cell, "reused"
-    state = run_state(r)
     ds, prep = data.subset(r.windows)
-    train_cell(r.config, r.run_dir, ds, lambda: prep, progress)
-    model = load_trained_model(r.run_dir)
-    sd = make_split_data(ds.windows["train"], model.mask, r.config, prep["train"])
-    fit = evaluate(model, sd, torch.device("cpu"), Dist(), r.config.seed)
-    cell = {"key": r.key, "config_hash": h, "train": fit}
+    if cell is None:
+        state = run_state(r)
+        train_cell(r.config, r.run_dir, ds, lambda: prep, progress)
+        model = load_trained_model(r.run_dir)
+        sd = make_split_data(ds.windows["train"], model.mask, r.config, prep["train"])
+        fit = evaluate(model, sd, torch.device("cpu"), Dist(), r.config.seed)
+        cell = {"key": r.key, "config_hash": h, "train": fit}
+        action = {"new": "trained", "partial": "resumed", "trained": "evaluated"}[state]
+    else:
+        model = load_trained_model(r.run_dir)
+        action = "evaluated"
+    test = ds.windows["test"]
+    pred = predict_run(model, test, prep["test"], r.config)
+    cell[TEST_ERR] = (pred - test.target.numpy()).tolist()
     atomic_write_text(r.run_dir / CELL_FILE, json.dumps(cell, indent=1))
-    return cell, {"new": "trained", "partial": "resumed", "trained": "evaluated"}[state]
+    return cell, action
 
 
 # ------------------------------------------------------------------------------ summary
@@ -441,8 +458,24 @@ def run_summary(r: CurveRun, out: Path, cell: dict) -> dict:
         "val_rmse_m_s": m["val"]["rmse_m_s"],
         "train_rmse_m_s": cell["train"]["rmse_m_s"],
         "test_rmse_m_s": m["test"]["rmse_m_s"],
+        "test_rmse_ci": bootstrap_rmse_ci(cell[TEST_ERR]).to_dict(),
         "wall_s": m.get("wall_s"),
     }
+
+
+def test_differences(rows: list[dict], cells: dict[str, dict], primary: str) -> list[dict]:
+    """Every other run against the primary schedule's run at the same size and the config's
+    noise: test RMSE(A) - RMSE(B) with its paired bootstrap interval over the test windows
+    (the same windows and evaluation noise draws in both)."""
+    ref = {r["windows"]: r for r in rows if r["schedule"] == primary and r["noise_scale"] == 1}
+    out = []
+    for r in rows:
+        b = ref.get(r["windows"])
+        if b is None or b is r:
+            continue
+        iv = paired_bootstrap_rmse_ci(cells[r["key"]][TEST_ERR], cells[b["key"]][TEST_ERR])
+        out.append({"a": r["key"], "b": b["key"], **iv.to_dict()})
+    return out
 
 
 def steps_to_reach(steps: Sequence[int], val: Sequence[float], level: float) -> int | None:
@@ -640,6 +673,10 @@ def _fmt(x, digits: int = 4) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
+def _ci_text(ci: dict) -> str:
+    return f"{ci['estimate']:.4f} [{ci['lo']:.4f}, {ci['hi']:.4f}]"
+
+
 def curves_markdown(res: dict) -> str:
     """``curves.md`` from ``curves.json``'s content."""
     b = res["windows_data"]
@@ -664,7 +701,7 @@ def curves_markdown(res: dict) -> str:
         + ".",
         "",
         "| run | train windows | steps | best val RMSE (step) | last val RMSE | train RMSE | "
-        "test RMSE | steps to plateau | wall (s) |",
+        "test RMSE [95 % CI] | steps to plateau | wall (s) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in res["runs"]:
@@ -672,7 +709,7 @@ def curves_markdown(res: dict) -> str:
         lines.append(
             f"| {r['key']} | {r['windows']} | {r['steps']} | {bv['rmse_m_s']:.4f} ({bv['step']}) | "
             f"{r['last_val_rmse_m_s']:.4f} | {r['train_rmse_m_s']:.4f} | "
-            f"{r['test_rmse_m_s']:.4f} | {_fmt(r['steps_to_plateau'], 0)} | "
+            f"{_ci_text(r['test_rmse_ci'])} | {_fmt(r['steps_to_plateau'], 0)} | "
             f"{_fmt(r['wall_s'], 0)} |"
         )
     lines += [
@@ -680,9 +717,29 @@ def curves_markdown(res: dict) -> str:
         "RMSE in m/s (paper: 0.004 m/s held-out). Train RMSE: the final model on its own "
         "training windows (eval mode, seeded noise, no reversal), as validation and test are "
         f"evaluated. Steps to plateau: the first validation at most {1 + PLATEAU_TOL:g} x the "
-        f"best validation RMSE of `{res['primary']}` at the same size and noise.",
+        f"best validation RMSE of `{res['primary']}` at the same size and noise. Test RMSE "
+        "interval: bootstrap over the test windows (they are cut from a few trajectories and "
+        "overlap, so it understates the test set's uncertainty; one training seed, so it says "
+        "nothing about training variability).",
         "",
     ]
+    if res.get("differences"):
+        lines += [
+            "| A | B | test RMSE A - B (m/s) [95 % CI] | significant |",
+            "|---|---|---|---|",
+        ]
+        for d in res["differences"]:
+            lines.append(
+                f"| {d['a']} | {d['b']} | {d['estimate']:+.4f} [{d['lo']:+.4f}, {d['hi']:+.4f}] "
+                f"| {'yes' if d['significant'] else 'no'} |"
+            )
+        lines += [
+            "",
+            "Paired differences: the same test windows and evaluation noise draws for A and "
+            "B, resampled together (paired bootstrap over the windows, 4000 resamples); "
+            "significant when the interval excludes zero.",
+            "",
+        ]
     v = res.get("verdict")
     if v is None:
         lines.append("**Limit: not judged until every run is done.**")
@@ -796,6 +853,7 @@ def curve(
         "planned": [{"key": r.key, "windows": r.windows, "steps": r.steps} for r in plan.runs],
         "complete": False,
         "runs": [],
+        "differences": [],
         "verdict": None,
         "rule": rule.text(),
     }
@@ -815,12 +873,15 @@ def _run_all(
 ) -> None:
     """Complete the runs in order, adding each one's row to ``res`` and rewriting
     ``curves.json`` / ``curves.md`` after every run that did something (and the last)."""
+    cells: dict[str, dict] = {}
     for i, r in enumerate(plan.runs):
         cell, action = _complete(r, data, progress)
+        cells[r.key] = cell
         row = run_summary(r, out, cell)
         row["action"] = action
         res["runs"].append(row)
         _plateau_steps(res["runs"], plan.primary)
+        res["differences"] = test_differences(res["runs"], cells, plan.primary)
         log(
             f"curve run {i + 1}/{len(plan.runs)} {r.key} ({action}): val RMSE "
             f"{row['val_rmse_m_s']:.4f}, train {row['train_rmse_m_s']:.4f}, test "

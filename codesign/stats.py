@@ -17,6 +17,7 @@ A difference is called significant only when its interval excludes zero.
 A ratio A / B of RMSEs (the streaming decoder against the TCN) gets the same two intervals:
 :func:`t_ci` of the per-seed ratios and :func:`paired_bootstrap_rmse_ratio_ci` over the
 windows; :func:`ratio_verdict` says whether it is within a limit (e.g. 1.10) by both.
+One model's RMSE alone (a learning curve's run) gets :func:`bootstrap_rmse_ci`.
 """
 
 from __future__ import annotations
@@ -179,6 +180,43 @@ def paired_bootstrap_rmse_ci(
         n,
         f"paired bootstrap over {n} test windows ({n_boot} resamples"
         + (f", mean of {k} seeds)" if k > 1 else ")"),
+    )
+
+
+def bootstrap_rmse_ci(err, level: float = 0.95, n_boot: int = 4000, seed: int = 0) -> Interval:
+    """Percentile bootstrap interval of one model's RMSE over its test windows.
+
+    Args:
+        err: per-window errors (prediction - target), shape (windows,).
+        n_boot: bootstrap resamples (>= 100); seed: the resampling generator's seed.
+
+    Windows cut from one trajectory are correlated, so this interval (like the paired ones
+    over windows) covers the finite test set as if its windows were independent: it is a
+    lower bound on the test-set uncertainty, and says nothing about training variability.
+    """
+    _check_level(level)
+    if n_boot < 100:
+        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
+    e = np.asarray(err, dtype=np.float64)
+    if e.ndim != 1 or e.size < 2:
+        raise ValueError(f"per-window errors must be 1-D with >= 2 windows, got {e.shape}")
+    if not np.all(np.isfinite(e)):
+        raise ValueError("per-window errors must be finite")
+    n = e.size
+    sq = e**2
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for i0 in range(0, n_boot, 256):
+        idx = rng.integers(0, n, size=(min(256, n_boot - i0), n))
+        stats[i0 : i0 + idx.shape[0]] = np.sqrt(sq[idx].mean(-1))
+    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
+    return Interval(
+        float(np.sqrt(sq.mean())),
+        float(lo),
+        float(hi),
+        level,
+        n,
+        f"bootstrap over {n} test windows ({n_boot} resamples)",
     )
 
 

@@ -237,7 +237,21 @@ def test_outputs_hold_the_table_the_verdict_and_the_figures(done):
         rows["base-n16-noise0"]["val_rmse_m_s"],
     )
     assert res["verdict"]["label"] == want.label and res["verdict"]["reasons"] == list(want.reasons)
+    for r in res["runs"]:  # the cell's per-window test errors are metrics.json's test set
+        m = json.loads((out / r["run"] / "metrics.json").read_text())
+        e = np.asarray(cells[r["key"]][C.TEST_ERR])
+        assert e.size == m["test"]["n"]
+        assert r["test_rmse_ci"]["estimate"] == pytest.approx(m["test"]["rmse_m_s"], rel=1e-5)
+        assert r["test_rmse_ci"]["lo"] <= r["test_rmse_ci"]["estimate"] <= r["test_rmse_ci"]["hi"]
+    # every run but the primary ones against the primary run at its size: here only the
+    # noise-free run; the estimate is the difference of the two test RMSEs
+    (d,) = res["differences"]
+    assert (d["a"], d["b"]) == ("base-n16-noise0", "base-n16")
+    want_d = rows["base-n16-noise0"]["test_rmse_m_s"] - rows["base-n16"]["test_rmse_m_s"]
+    assert d["estimate"] == pytest.approx(want_d, rel=1e-4, abs=1e-7)
+    assert d["lo"] <= d["estimate"] <= d["hi"]
     md = (out / "curves.md").read_text()
+    assert f"| base-n16-noise0 | base-n16 | {d['estimate']:+.4f} [" in md
     assert md.startswith("### Learning curve of `tiny`\n") and "incomplete" not in md
     assert f"**Limit: {want.label}.**" in md and C.LimitRule().text() in md
     for r in res["runs"]:
@@ -246,6 +260,23 @@ def test_outputs_hold_the_table_the_verdict_and_the_figures(done):
         )
     for png in ("curve_steps.png", "curve_windows.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_cell_without_test_errors_is_completed_from_its_checkpoint(done, tiny, tmp_path):
+    out0, plan0 = done[0], done[1]
+    out = tmp_path / "curve"
+    shutil.copytree(out0, out)
+    plan = C.plan_curve(tiny, out, windows=WINDOWS, noise_scales=(0.0,))
+    r16 = plan.runs[1]
+    cell_path = r16.run_dir / C.CELL_FILE
+    full = json.loads(cell_path.read_text())
+    cell_path.write_text(json.dumps({k: v for k, v in full.items() if k != C.TEST_ERR}))
+    ck = (r16.run_dir / "checkpoint.pt").read_bytes()
+    res = C.curve(plan, out, progress=False, log=lambda s: None)
+    assert [r["action"] for r in res["runs"]] == ["reused", "evaluated", "reused"]
+    assert (r16.run_dir / "checkpoint.pt").read_bytes() == ck  # nothing retrained
+    assert json.loads(cell_path.read_text()) == full  # the same errors, recomputed
+    assert plan0.runs[1].run_dir.name == r16.run_dir.name
 
 
 def test_mvio_train_resume_refuses_a_subset_run(done):

@@ -9,6 +9,7 @@ from codesign.stats import (
     UNRESOLVED,
     WITHIN,
     WORSE,
+    bootstrap_rmse_ci,
     mean_std,
     paired_bootstrap_rmse_ci,
     paired_bootstrap_rmse_ratio_ci,
@@ -162,3 +163,28 @@ def test_ratio_verdict(intervals, want):
 def test_ratio_verdict_rejects_an_inverted_interval():
     with pytest.raises(ValueError, match="lo <= hi"):
         ratio_verdict([(1.2, 1.1)])
+
+
+def test_rmse_bootstrap_of_gaussian_errors_has_the_closed_form_width():
+    # e ~ N(0, s^2): RMSE^2 = mean(e^2) has sd s^2 sqrt(2 / n), so sd(RMSE) = s / sqrt(2 n)
+    # (delta method) and the 95 % interval is about RMSE +- 1.96 s / sqrt(2 n)
+    s, n = 0.03, 4000
+    e = np.random.default_rng(3).normal(0.0, s, n)
+    ci = bootstrap_rmse_ci(e, n_boot=2000)
+    assert ci.estimate == pytest.approx(math.sqrt(np.mean(e**2)), rel=1e-12)
+    assert ci.lo < s < ci.hi
+    half = 1.959964 * s / math.sqrt(2 * n)
+    assert (ci.hi - ci.lo) / 2 == pytest.approx(half, rel=0.1)
+    assert ci.n == n and "4000 test windows" in ci.method
+
+
+def test_rmse_bootstrap_scales_with_the_errors_and_refuses_bad_input():
+    e = np.random.default_rng(4).normal(0.0, 1.0, 300)
+    a, b = bootstrap_rmse_ci(e, seed=2), bootstrap_rmse_ci(10 * e, seed=2)
+    assert (b.lo, b.estimate, b.hi) == pytest.approx((10 * a.lo, 10 * a.estimate, 10 * a.hi))
+    with pytest.raises(ValueError, match="1-D with >= 2 windows"):
+        bootstrap_rmse_ci(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        bootstrap_rmse_ci([0.1, float("nan")])
+    with pytest.raises(ValueError, match="n_boot"):
+        bootstrap_rmse_ci(e, n_boot=10)
