@@ -228,6 +228,11 @@ class SceneConfig:
         angular_exponent: the photodiodes' directional response is cos^n of the angle of
             incidence (n = 1: an ideal cosine detector, what irradiance means).
         mask_resolution: pixels per side of each film's transmittance image.
+        mask_supersample: each film pixel's transmittance is the mean of s x s point samples
+            of the mask over the pixel (its coverage, as a rasteriser or printer gives),
+            integer in [1, 16]; 1: the mask at the pixel centre. Point samples snap the
+            gate's edges to pixel centres, an O(pixel) error in what the films pass (2.9 %
+            of s_sin under uniform light at 256 px, against 0.5 % with s = 4: docs/scenes.md).
         pitch_rad, roll_rad: chassis pitch (nose down positive, about the sensor's y axis)
             and roll (about its x axis), applied about the centre of the mask plane.
         importance_floor: floor of the film-sampling density, relative to its peak.
@@ -243,6 +248,7 @@ class SceneConfig:
     ambient_irradiance_w_m2: float = 0.0
     angular_exponent: float = 1.0
     mask_resolution: int = 256
+    mask_supersample: int = 4
     pitch_rad: float = 0.0
     roll_rad: float = 0.0
     importance_floor: float = 0.02
@@ -255,6 +261,11 @@ class SceneConfig:
             raise SceneConfigError(
                 "SceneConfig.mask_resolution must be an int in [1, 4096], "
                 f"got {self.mask_resolution!r}"
+            )
+        ms = self.mask_supersample
+        if isinstance(ms, bool) or not isinstance(ms, int) or not 1 <= ms <= 16:
+            raise SceneConfigError(
+                f"SceneConfig.mask_supersample must be an int in [1, 16], got {ms!r}"
             )
         for n in ("pitch_rad", "roll_rad"):
             v = getattr(self, n)

@@ -720,7 +720,7 @@ def mask_parameter_gradients(
     raws = [mask.raw_xi0, mask.raw_sigma, mask.raw_alpha]
     for r in raws:
         r.requires_grad_(True)
-    img = mask.image(scene.geometry, scene.mask_resolution)  # (4, n, n), differentiable
+    img = scene.film_image(mask)  # (4, n, n), differentiable
     dp_draw = []
     for name, r in zip(names, raws):
         (d,) = torch.autograd.grad(getattr(mask, name), r)

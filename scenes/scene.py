@@ -22,11 +22,11 @@ decides which film, and the film's transmittance image multiplies the ray's radi
 ``docs/scenes.md``, "Why the film model is correct"). The rest of the mask plane is the
 opaque mask plate (or open space, ``Housing.mask_plate=False``).
 
-Film transmittance: the optics mask image, ``Mask.image(geometry, n)``, piecewise constant
-per pixel; values lie in the fabrication range [t_min, t_max], t_max being the clear film
-substrate's transmittance. Ground albedo: the texture at its physical pixel size, bilinear
-between pixel centres, repeated beyond its edges, exactly the placement of
-``optics.textures.Texture``.
+Film transmittance: the optics mask image, ``Mask.image(geometry, n, supersample=s)``
+(pixel means), piecewise constant per pixel; values lie in the fabrication range [t_min,
+t_max], t_max being the clear film substrate's transmittance. Ground albedo: the texture at
+its physical pixel size, bilinear between pixel centres, repeated beyond its edges, exactly
+the placement of ``optics.textures.Texture``.
 """
 
 from __future__ import annotations
@@ -266,7 +266,9 @@ class SensorScene:
     Args:
         geometry: the sensor geometry (the single source of truth for every dimension).
         mask: an optics :class:`~optics.masks.Mask`; its image at
-            ``config.mask_resolution`` pixels per side is the films' transmittance. Or a
+            ``config.mask_resolution`` pixels per side, pixel means of
+            ``config.mask_supersample``^2 samples (:meth:`film_image`), is the films'
+            transmittance. Or a
             (4, n, n) array of transmittances (row 0 at +y, column 0 at -x, seen from above).
         texture: the ground's albedo (an optics :class:`~optics.textures.Texture`).
         config: housing, lights, terrain, angular response (:class:`SceneConfig`).
@@ -320,11 +322,17 @@ class SensorScene:
         self.set_mask_image(image)
 
     # ---------------------------------------------------------------- masks
+    def film_image(self, mask: Mask) -> torch.Tensor:
+        """(4, n, n) film transmittance of an optics Mask as this scene prints it: pixel
+        means of ``config.mask_supersample``^2 point samples, ``config.mask_resolution``
+        pixels per side (differentiable in the mask's parameters)."""
+        c = self.config
+        return mask.image(self.geometry, c.mask_resolution, supersample=c.mask_supersample)
+
     def _mask_image(self, mask) -> np.ndarray:
-        n = self.config.mask_resolution
         if isinstance(mask, Mask):
             with torch.no_grad():
-                return mask.image(self.geometry, n).cpu().numpy().astype(np.float64)
+                return self.film_image(mask).cpu().numpy().astype(np.float64)
         img = np.asarray(mask, dtype=np.float64)
         if img.ndim != 3 or img.shape[0] != 4 or img.shape[1] != img.shape[2]:
             raise SceneConfigError(f"a mask image must have shape (4, n, n), got {img.shape}")

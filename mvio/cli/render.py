@@ -65,6 +65,12 @@ def register(sub) -> None:
         "--angular-exponent", type=nonnegative_float, default=1.0, help="response cos^n, n"
     )
     p.add_argument("--mask-resolution", type=positive_int, default=256, help="film pixels per side")
+    p.add_argument(
+        "--mask-supersample",
+        type=positive_int,
+        default=4,
+        help="point samples per film pixel side; each pixel is their mean (1: the pixel centre)",
+    )
     p.add_argument("--rate", type=positive_float, default=1000.0, help="trajectory rate, Hz")
     p.add_argument(
         "--views", type=nonnegative_int, default=128, metavar="RES", help="0: no view images"
@@ -91,6 +97,7 @@ def run_render(args: argparse.Namespace) -> int:
         ),
         angular_exponent=args.angular_exponent,
         mask_resolution=args.mask_resolution,
+        mask_supersample=args.mask_supersample,
         pitch_rad=args.pitch,
         roll_rad=args.roll,
     )

@@ -47,10 +47,34 @@ def test_views_show_the_mask_image_in_its_orientation():
     tex = Texture(np.ones((8, 8), dtype=np.float32), 1e-3)
     sc = SensorScene(SensorGeometry(), mask, tex, cfg)
     views = render_views(sc, Pose(0.3, 0.1, 1.0, 0.06), resolution=n, spp=2, seed=1)
-    img = mask.image(SensorGeometry(), n).detach().numpy()
+    img = mask.image(SensorGeometry(), n, supersample=cfg.mask_supersample).detach().numpy()
     np.testing.assert_allclose(views, img, rtol=1e-5, atol=1e-6)
     # the gated Gabor masks are not symmetric, so a flipped placement would fail above
     assert not np.allclose(img, img[:, ::-1, :]) and not np.allclose(img, img[:, :, ::-1])
+
+
+def test_film_pixels_are_pixel_means_that_converge_faster_than_point_samples():
+    """What each film passes (its mean transmittance and first moment along x, the
+    differential signals' weights) against pixel means at 2048 px: the default pixel means
+    at 256 px are an order of magnitude closer than point samples at the pixel centres,
+    whose gate edges snap to the centres."""
+    from scenes.config import SceneConfig
+
+    geo, mask = SensorGeometry(), Mask(MaskParams(xi0=6.0, sigma=1.0, alpha=1.0))
+    fine = mask.image(geo, 2048, supersample=4).detach().numpy()
+
+    def moments(img):
+        n = img.shape[-1]
+        x = (np.arange(n) + 0.5) / n - 0.5
+        return np.concatenate([img.mean((1, 2)), (img * x).mean((1, 2))])
+
+    cfg = SceneConfig()
+    assert cfg.mask_resolution == 256 and cfg.mask_supersample == 4
+    means = mask.image(geo, 256, supersample=cfg.mask_supersample).detach().numpy()
+    points = mask.image(geo, 256).detach().numpy()
+    err_means = np.abs(moments(means) - moments(fine)).max()
+    err_points = np.abs(moments(points) - moments(fine)).max()
+    assert err_means < err_points / 8, (err_means, err_points)
 
 
 def test_moving_the_sensor_replays_compiled_kernels():
