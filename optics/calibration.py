@@ -18,6 +18,7 @@ Layout (SI units everywhere; see docs/calibration.md)::
     directional_exponent_stderr = 0.01
     photodiode_side_m = 0.00089          # effective side a: blur box a h / (f + h)
     photodiode_side_m_stderr = 1e-5
+    fast_resolution = 128                # optional: the fast path's grid it was validated at
 
     [lights.led]                         # one table per light the fit saw
     reference_irradiance_w_m2 = 31.0     # E_ref: relative illumination 1 means E_ref W/m^2
@@ -160,6 +161,9 @@ class Calibration:
             (:class:`~optics.settings.OpticsSettings` fields), or None (its defaults).
         stderr: standard errors of the [optics] fields. metrics: informational numbers.
         source: free text (how it was made).
+        fast_resolution: the fast path's ground-grid samples per mask width
+            (``OpticsSettings.fast_resolution``) the calibration was validated at, integer
+            in [8, 512], or None (files written before it was recorded: the settings' own).
     """
 
     directional_exponent: float = 1.0
@@ -173,9 +177,17 @@ class Calibration:
     stderr: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     source: str = ""
+    fast_resolution: int | None = None
 
     def __post_init__(self):
         w = "Calibration"
+        fr = self.fast_resolution
+        if fr is not None and (
+            isinstance(fr, bool) or not isinstance(fr, int) or not 8 <= fr <= 512
+        ):
+            raise CalibrationError(
+                f"{w}.fast_resolution must be an integer in [8, 512] or absent, got {fr!r}"
+            )
         _num(w, "directional_exponent", self.directional_exponent, 0, 20)
         mm = "metres expected: a value this large looks like millimetres"
         _num(w, "photodiode_side_m", self.photodiode_side_m, 1e-6, 5e-3, lo_open=True, unit_hint=mm)
@@ -210,6 +222,8 @@ class Calibration:
         for k in ("directional_exponent", "photodiode_side_m"):
             if k in self.stderr:
                 opt[f"{k}_stderr"] = float(self.stderr[k])
+        if self.fast_resolution is not None:
+            opt["fast_resolution"] = int(self.fast_resolution)
         d = {
             "calibration": {
                 "format": CALIBRATION_FORMAT,
@@ -270,7 +284,9 @@ class Calibration:
             )
         opt = data["optics"]
         okeys = {"directional_exponent", "photodiode_side_m"}
-        _check_keys(f"{source} [optics]", opt, okeys | {f"{k}_stderr" for k in okeys})
+        _check_keys(
+            f"{source} [optics]", opt, okeys | {f"{k}_stderr" for k in okeys} | {"fast_resolution"}
+        )
         for k in okeys:
             if k not in opt:
                 raise CalibrationError(f"{source} [optics]: missing {k}")
@@ -358,6 +374,7 @@ class Calibration:
                 stderr=stderr,
                 metrics={k: float(v) for k, v in met.items()},
                 source=str(head.get("source", "")),
+                fast_resolution=opt.get("fast_resolution"),
             )
         except CalibrationError as e:
             raise CalibrationError(f"{source}: {e}") from e
@@ -389,8 +406,10 @@ def apply_calibration(
 ) -> tuple[OpticsSettings, Electronics, Illumination]:
     """(OpticsSettings, Electronics, Illumination) for ``light`` from a calibration.
 
-    The directional exponent replaces ``optics.directional_exponent`` and the light's
-    crosstalk weight (with the calibration's shield) ``optics.crosstalk``; the light's gain
+    The directional exponent replaces ``optics.directional_exponent``, the light's
+    crosstalk weight (with the calibration's shield) ``optics.crosstalk``, and the fast
+    path's grid the calibration was validated at (when recorded)
+    ``optics.fast_resolution``; the light's gain
     (``volts_per_w_m2 * E_ref / pi``) replaces ``electronics.gain_v``; the illumination is the
     light's fitted one. Everything else is kept. ``None`` returns the inputs and the default
     :class:`Illumination` (the documented defaults). The effective photodiode side (blur) is a
@@ -409,7 +428,7 @@ def apply_calibration(
     lc = calibration.lights[light]
     shield = {
         k: getattr(calibration, k)
-        for k in ("shield_half_side_m", "shield_depth_m")
+        for k in ("shield_half_side_m", "shield_depth_m", "fast_resolution")
         if getattr(calibration, k) is not None
     }
     opt = replace(

@@ -70,6 +70,11 @@ CROSSTALK_SAMPLING = 0.05  # fraction of samples aimed at each neighbour's film 
 # with daylight, more: the neighbours' films see the sunlit ground outside the shield (65 %
 # of the differential variance at 0.05; 0.1-0.15 halves it, measured at 65 536 paths)
 CROSSTALK_SAMPLING_SKY = 0.12
+# under the LED, more towards the neighbours' films on the LED's side of a detector: their
+# rays land on the ground near the LED, the brightest and rarest paths (the cos detectors'
+# crosstalk through the sin films, the main part of s_cos's noise; 0.12 against 0.05 halves
+# s_cos's variance at the small budget's 2^20 paths)
+CROSSTALK_SAMPLING_LED = 0.12
 LOBE_SAMPLING = 0.05  # fraction drawn from the cos^n lobe (covers every direction)
 SKY_COSINE_WEIGHT = 0.15  # MIS weight of the unrestricted cosine lobe for the sky sample
 BAND_MARGIN = (1.15, 0.02)  # e_band = min(pi/2, 1.15 e_max + 0.02 rad): pitch, edge slack
@@ -176,7 +181,8 @@ def _setup(scene: SensorScene) -> _Setup:
     samples for the same seed, as :func:`scenes.render.measure` does).
 
     Detector k draws ``LOBE_SAMPLING`` of its directions from the cos^n lobe, unless
-    baffles block them ``CROSSTALK_SAMPLING`` (``CROSSTALK_SAMPLING_SKY`` in daylight)
+    baffles block them ``CROSSTALK_SAMPLING`` (``CROSSTALK_SAMPLING_SKY`` in daylight,
+    ``CROSSTALK_SAMPLING_LED`` towards films on the LED's side of k under the LED alone)
     towards each neighbour's film, and the rest towards its own film. On film j the density
     is proportional to the film's own pixels' transmittance times the geometric factor
     cos^(n+3) seen from the photodiode's centre (n the angular exponent: response cos^n,
@@ -194,9 +200,17 @@ def _setup(scene: SensorScene) -> _Setup:
     hs = cfg.housing
     sky = cfg.daylight.on and cfg.daylight.irradiance_w_m2 > 0
     p_x = 0.0 if hs.baffles else (CROSSTALK_SAMPLING_SKY if sky else CROSSTALK_SAMPLING)
-    p_own = 1.0 - LOBE_SAMPLING - 3 * p_x
     prob = np.full((4, 4), p_x)
-    np.fill_diagonal(prob, p_own)
+    if cfg.led.on and not sky and not hs.baffles:
+        q, film = scene.geometry.photodiode_xy_m, scene.geometry.mask_centre_xy_m
+        led_xy = np.asarray(cfg.led.position_m[:2], dtype=np.float64)
+        for k in range(4):
+            for j in range(4):
+                # film j lies on the LED's side of detector k
+                if j != k and np.dot(film[j] - q[k], led_xy - q[k]) > 1e-12:
+                    prob[k, j] = CROSSTALK_SAMPLING_LED
+    np.fill_diagonal(prob, 0.0)
+    np.fill_diagonal(prob, 1.0 - LOBE_SAMPLING - prob.sum(1))
     band = None
     if hs.shield or hs.mask_plate:
         depth = hs.shield_depth_m if hs.shield else scene.geometry.mask_distance_m

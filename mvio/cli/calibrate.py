@@ -51,6 +51,13 @@ def register(sub) -> None:
         action="store_true",
         help="skip the trajectory, gradient, recovery and terrain studies",
     )
+    p.add_argument(
+        "--fast-resolution",
+        type=int,
+        default=128,
+        help="the calibrated simulator's fast-path grid, samples per mask width (8-512), "
+        "validated and written into calibration.toml",
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_run)
 
@@ -81,6 +88,7 @@ def _run(args: argparse.Namespace) -> int:
         fit_exponent=not args.fix_exponent,
         fit_blur=not args.fix_blur,
         extras=not args.no_extras,
+        fast_resolution=args.fast_resolution,
     )
     s = run_calibration(settings, progress=say)
     n, b = s.parameters["directional_exponent"], s.parameters["blur_scale"]

@@ -289,6 +289,11 @@ class CalibrationSettings:
         mask_params, geometry: the sensor rendered and fitted.
         crosstalk_term, fit_exponent, fit_blur: fit settings (no effect on the renders).
         extras: also the trajectory, gradients, recovery and terrain/tilt studies.
+        fast_resolution: the calibrated optics simulator's fast-path grid (samples per mask
+            width, ``OpticsSettings.fast_resolution``, in [8, 512]) in every validation;
+            written into ``calibration.toml``, so training on the calibration uses the
+            resolution that was validated. The default 128: at the simulator's default 64
+            the crosstalk's differential signal under the LED is 2.5 % off (docs/calibration.md).
     """
 
     out_dir: Path
@@ -303,8 +308,12 @@ class CalibrationSettings:
     fit_exponent: bool = True
     fit_blur: bool = True
     extras: bool = True
+    fast_resolution: int = 128
 
     def __post_init__(self):
+        fr = self.fast_resolution
+        if isinstance(fr, bool) or not isinstance(fr, int) or not 8 <= fr <= 512:
+            raise ValueError(f"fast_resolution must be an integer in [8, 512], got {fr!r}")
         if self.scale not in SCALES:
             raise ValueError(f"scale must be one of {SCALES}, got {self.scale!r}")
         lights = tuple(self.lights)
@@ -472,7 +481,12 @@ def predict_optics(
         n, b = detector.fit.exponent[0], detector.fit.blur_scale[0]
         geom = rig.geometry.replace(photodiode_side_m=b * rig.geometry.photodiode_side_m)
         ill, e_ref = of.illumination, of.e_ref
-        opt = replace(rig.shield, directional_exponent=n, crosstalk=of.crosstalk)
+        opt = replace(
+            rig.shield,
+            directional_exponent=n,
+            crosstalk=of.crosstalk,
+            fast_resolution=rig.settings.fast_resolution,
+        )
     else:
         geom = rig.geometry
         ill, e_ref = _nominal_optics(light, rig.geometry, idealised=True)
@@ -829,6 +843,7 @@ def make_calibration(
         stderr=stderr,
         metrics=metrics,
         source=f"mvio calibrate --scale {settings.scale} (seed {settings.seed})",
+        fast_resolution=settings.fast_resolution,
     )
 
 

@@ -75,6 +75,22 @@ def test_apply_sets_exponent_gain_illumination_and_blur():
         apply_calibration(cal, "ambient")
 
 
+def test_the_validated_fast_resolution_travels_with_the_file(tmp_path):
+    from dataclasses import replace
+
+    cal = replace(sample(), fast_resolution=128)
+    back = load_calibration(cal.save(tmp_path / "calibration.toml"))
+    assert back.fast_resolution == 128 and back == cal
+    opt, _, _ = apply_calibration(back, "led", optics=OpticsSettings(fast_resolution=64))
+    assert opt.fast_resolution == 128  # the grid the differential validation used
+    # a file without it (written before it was recorded) keeps the settings' own grid
+    opt0, _, _ = apply_calibration(sample(), "led", optics=OpticsSettings(fast_resolution=96))
+    assert opt0.fast_resolution == 96
+    for bad in (4, 1000, 64.0, True):
+        with pytest.raises(CalibrationError, match="fast_resolution must be an integer"):
+            replace(sample(), fast_resolution=bad)
+
+
 def _text(tmp_path, body: str):
     p = tmp_path / "c.toml"
     p.write_text(
