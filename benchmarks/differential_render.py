@@ -14,8 +14,9 @@ geometric mean over poses with a 95 % t-interval of the log ratio, and as its la
 ``--small-budget``: instead, the relative noise RMS(SE) / RMS(s) of s_cos and s_sin the
 direct estimator reaches over held-out poses (the calibration's validation poses: x, y
 uniform in +-5 cm, any yaw, h in [0.75, 1.25] h_nom, the four held-out textures of the
-``small`` scale at 0.5 mm/px) at the ``small`` scale's validation budget: 2^18 paths per
-detector, 4x that in daylight (``SCALE_SPECS['small'].signal_spp``, ``DAYLIGHT_SPP_FACTOR``).
+``small`` scale at 0.5 mm/px) at the ``small`` scale's differential budget
+(``SCALE_SPECS['small'].diff_spp`` paths per detector, ``DAYLIGHT_SPP_FACTOR`` x that in
+daylight).
 
 Scene: Fixed Gabor masks, the calibration's lights (``scenes.calibrate.renders.light_config``:
 ambient = unshadowed uniform light with baffles and no shield; led and daylight = the
@@ -29,10 +30,6 @@ import math
 import os
 
 import numpy as np
-
-SMALL_SPP = 1 << 18  # scenes.calibrate SCALE_SPECS["small"].signal_spp
-DAYLIGHT_FACTOR = 4  # scenes.calibrate DAYLIGHT_SPP_FACTOR
-SMALL_TEXTURES = ("gravel", "tiles-2", "wood-3", "carpet-1")  # SCALE_SPECS["small"]
 
 
 def _scene(light: str, texture: str, variant):
@@ -100,14 +97,17 @@ def efficiency(args) -> None:
 
 
 def small_budget(args) -> None:
+    from scenes.calibrate.pipeline import DAYLIGHT_SPP_FACTOR, SCALE_SPECS
     from scenes.differential import measure_differential
+
+    small = SCALE_SPECS["small"]
 
     lights = [args.light] if args.light_given else ["ambient", "led", "daylight"]
     for li, light in enumerate(lights):
-        spp = SMALL_SPP * (DAYLIGHT_FACTOR if light == "daylight" else 1)
+        spp = small.diff_spp * (DAYLIGHT_SPP_FACTOR if light == "daylight" else 1)
         rng = np.random.default_rng(args.seed + li)
         s, se, secs = [], [], []
-        for tname in SMALL_TEXTURES:
+        for tname in small.val_textures:
             sc = _scene(light, tname, args.variant)
             for pose in _poses(rng, args.poses_per_texture):
                 d = measure_differential(sc, pose, spp, int(rng.integers(1 << 31)))

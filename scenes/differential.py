@@ -28,7 +28,8 @@ tracer, same films, rig, lights and ground) and changes only how paths are sampl
    response, the film's obliquity and 1/r^2), so the own-film weight is nearly constant;
    the neighbours' films (crosstalk, 15-17 % of the signal without baffles, and the rare
    bright paths that reach the sunlit or LED-lit ground outside the shield) get
-   ``CROSSTALK_SAMPLING`` each (``CROSSTALK_SAMPLING_SKY`` in daylight); the cos^n lobe
+   the fractions of :func:`scenes.render.crosstalk_sampling` (more in daylight and towards
+   the LED's side, which the stock estimator uses too); the cos^n lobe
    keeps ``LOBE_SAMPLING`` so that every direction is covered (one-sample MIS, balance
    heuristic).
 4. **Sky sampling under the shield.** A ground point under the shield sees the sky only
@@ -57,7 +58,7 @@ import numpy as np
 
 from optics.io import derive_seed
 
-from .render import EPS_OFFSET, _Frame, _Tracer
+from .render import EPS_OFFSET, _Frame, _Tracer, crosstalk_sampling
 from .scene import Pose, SensorScene, led_frame
 
 N_BATCHES = 16  # independent scrambles per measurement (the standard error's sample)
@@ -66,15 +67,6 @@ SUB_BLOCK = 256  # float32 partial sums of this many lanes, combined in float64
 SOBOL_BITS = 20  # at most 2^20 points per batch
 SOBOL_DIMS = 16
 FILM_FLOOR = 1e-3  # floor of the film-sampling density, relative to its peak
-CROSSTALK_SAMPLING = 0.05  # fraction of samples aimed at each neighbour's film (no baffles)
-# with daylight, more: the neighbours' films see the sunlit ground outside the shield (65 %
-# of the differential variance at 0.05; 0.1-0.15 halves it, measured at 65 536 paths)
-CROSSTALK_SAMPLING_SKY = 0.12
-# under the LED, more towards the neighbours' films on the LED's side of a detector: their
-# rays land on the ground near the LED, the brightest and rarest paths (the cos detectors'
-# crosstalk through the sin films, the main part of s_cos's noise; 0.12 against 0.05 halves
-# s_cos's variance at the small budget's 2^20 paths)
-CROSSTALK_SAMPLING_LED = 0.12
 LOBE_SAMPLING = 0.05  # fraction drawn from the cos^n lobe (covers every direction)
 SKY_COSINE_WEIGHT = 0.15  # MIS weight of the unrestricted cosine lobe for the sky sample
 BAND_MARGIN = (1.15, 0.02)  # e_band = min(pi/2, 1.15 e_max + 0.02 rad): pitch, edge slack
@@ -180,10 +172,9 @@ def _setup(scene: SensorScene) -> _Setup:
     its first differential measurement and frozen (a later ``set_mask`` keeps the same
     samples for the same seed, as :func:`scenes.render.measure` does).
 
-    Detector k draws ``LOBE_SAMPLING`` of its directions from the cos^n lobe, unless
-    baffles block them ``CROSSTALK_SAMPLING`` (``CROSSTALK_SAMPLING_SKY`` in daylight,
-    ``CROSSTALK_SAMPLING_LED`` towards films on the LED's side of k under the LED alone)
-    towards each neighbour's film, and the rest towards its own film. On film j the density
+    Detector k draws ``LOBE_SAMPLING`` of its directions from the cos^n lobe, the fractions
+    :func:`scenes.render.crosstalk_sampling` gives towards each neighbour's film (none with
+    baffles), and the rest towards its own film. On film j the density
     is proportional to the film's own pixels' transmittance times the geometric factor
     cos^(n+3) seen from the photodiode's centre (n the angular exponent: response cos^n,
     cos of the film's tilt, 1/r^2), floored at
@@ -198,18 +189,7 @@ def _setup(scene: SensorScene) -> _Setup:
 
     cfg = scene.config
     hs = cfg.housing
-    sky = cfg.daylight.on and cfg.daylight.irradiance_w_m2 > 0
-    p_x = 0.0 if hs.baffles else (CROSSTALK_SAMPLING_SKY if sky else CROSSTALK_SAMPLING)
-    prob = np.full((4, 4), p_x)
-    if cfg.led.on and not sky and not hs.baffles:
-        q, film = scene.geometry.photodiode_xy_m, scene.geometry.mask_centre_xy_m
-        led_xy = np.asarray(cfg.led.position_m[:2], dtype=np.float64)
-        for k in range(4):
-            for j in range(4):
-                # film j lies on the LED's side of detector k
-                if j != k and np.dot(film[j] - q[k], led_xy - q[k]) > 1e-12:
-                    prob[k, j] = CROSSTALK_SAMPLING_LED
-    np.fill_diagonal(prob, 0.0)
+    prob = crosstalk_sampling(scene)
     np.fill_diagonal(prob, 1.0 - LOBE_SAMPLING - prob.sum(1))
     band = None
     if hs.shield or hs.mask_plate:

@@ -12,10 +12,11 @@ estimator is unbiased for the whole transport.
 Detector k's signal is E_k = (1/A) int_A int L(q, w) D(theta) dw dq (W/m^2), with q over the
 photodiode's active area A, theta the angle of incidence from the photodiode's normal (-z
 of the sensor) and D = cos^n theta (n = 1: irradiance). Directions are drawn from a mixture
-of (a) points on the detector's own film, distributed like the film's initial transmittance
-image, and (b) the cos^n lobe over the whole lower hemisphere; one-sample multiple importance
-sampling (balance heuristic) weighs them, so every direction (including those through the
-neighbours' films: crosstalk) is covered.
+of (a) points on a film, distributed like the film's initial transmittance image: the
+neighbours' films (crosstalk) with the fractions of :func:`crosstalk_sampling`, the rest of
+``SceneConfig.film_sampling`` on the detector's own film, and (b) the cos^n lobe over the
+whole lower hemisphere; one-sample multiple importance sampling (balance heuristic) weighs
+them, so every direction is covered.
 
 Monte Carlo error: each detector's samples are summed in blocks (of <= 8192 samples, in
 float32) and the block means combined in float64; the standard error is the spread of the
@@ -335,8 +336,49 @@ class _Tracer:
 
 
 # -------------------------------------------------------------- the estimator
-def _sample_own_film(tr: _Tracer, k, rng):
-    """Points on detector k's own film, distributed like its importance map; area pdf."""
+CROSSTALK_SAMPLING = 0.05
+"""Fraction of a detector's samples aimed at each neighbour's film (no baffles)."""
+CROSSTALK_SAMPLING_SKY = 0.12
+"""In daylight: the neighbours' films see the sunlit ground outside the shield (65 % of the
+differential variance at 0.05; 0.1-0.15 halves it, measured at 65 536 paths)."""
+CROSSTALK_SAMPLING_LED = 0.12
+"""Under the LED, towards the neighbours' films on the LED's side of a detector: their rays
+land on the ground next to the LED, the brightest and rarest paths (the cos detectors'
+crosstalk through the sin films: at 0.75 h_nom the stock estimator without it had a 3 %
+standard error on those detectors at 2^20 samples, and its response kernels came out 8 %
+low, which biased the kernel fit's crosstalk weight to 0.94)."""
+ESTIMATOR_VERSION = 2
+"""Bumped whenever an estimator's sampling changes (render caches key on it): 2 = the
+neighbours' films sampled by :func:`crosstalk_sampling` in the stock estimator too."""
+
+
+def crosstalk_sampling(scene: SensorScene) -> np.ndarray:
+    """(4, 4) P[k, j]: the fraction of detector k's samples aimed at neighbour film j (zero
+    diagonal), for both estimators: none with baffles (they block those rays),
+    ``CROSSTALK_SAMPLING_SKY`` in daylight, under the LED alone ``CROSSTALK_SAMPLING_LED``
+    towards films within 60 deg of the LED's direction from k (the cos detectors' sin films),
+    else ``CROSSTALK_SAMPLING``."""
+    cfg = scene.config
+    hs = cfg.housing
+    if hs.baffles:
+        return np.zeros((4, 4))
+    sky = cfg.daylight.on and cfg.daylight.irradiance_w_m2 > 0
+    prob = np.full((4, 4), CROSSTALK_SAMPLING_SKY if sky else CROSSTALK_SAMPLING)
+    if cfg.led.on and not sky:
+        q, film = scene.geometry.photodiode_xy_m, scene.geometry.mask_centre_xy_m
+        led_xy = np.asarray(cfg.led.position_m[:2], dtype=np.float64)
+        for k in range(4):
+            for j in range(4):
+                # film j lies towards the LED from detector k (within 60 deg of it)
+                a, b = film[j] - q[k], led_xy - q[k]
+                if j != k and np.dot(a, b) > 0.5 * np.linalg.norm(a) * np.linalg.norm(b):
+                    prob[k, j] = CROSSTALK_SAMPLING_LED
+    np.fill_diagonal(prob, 0.0)
+    return prob
+
+
+def _sample_film(tr: _Tracer, k, rng):
+    """Points on film k, distributed like its importance map; area pdf."""
     dr, mi = tr.dr, tr.mi
     s = tr.s
     m = s._imp_m
@@ -366,8 +408,8 @@ def _sample_own_film(tr: _Tracer, k, rng):
     return x, y, pmf / (cell * cell)
 
 
-def _own_film_pdf(tr: _Tracer, k, q, d):
-    """Solid-angle pdf of direction d from q under the own-film strategy."""
+def _film_pdf(tr: _Tracer, k, q, d):
+    """Solid-angle pdf of direction d from q under the strategy of film k's map."""
     dr, mi = tr.dr, tr.mi
     s = tr.s
     m = s._imp_m
@@ -401,9 +443,29 @@ def _detector_values(scene: SensorScene, frame: _Frame, det, n_lanes: int, seed:
     py = dr.gather(mi.Float, mi.Float(tr.pxy[:, 1].astype(np.float32)), det)
     q = mi.Point3f(px + (rng.next_float32() - 0.5) * a, py + (rng.next_float32() - 0.5) * a, 0.0)
     p_a = float(cfg.film_sampling)
-    pick_a = rng.next_float32() < p_a
-    # strategy (a): own film
-    fx, fy, _ = _sample_own_film(tr, det, rng)
+    # strategy (a): a film, j = det ^ i with probability rel[det, i] (i = 0: its own film,
+    # 1: the y neighbour, 2: the x neighbour, 3: the diagonal one); the rest is the lobe
+    px_ = crosstalk_sampling(scene)
+    ks = np.arange(4)[:, None]
+    rel = px_[ks, ks ^ np.arange(4)]
+    rel[:, 0] = p_a - rel[:, 1:].sum(1)
+    if p_a > 0 and np.any(rel[:, 0] <= 0):
+        raise ValueError(
+            f"SceneConfig.film_sampling = {p_a} leaves nothing for the own film after the "
+            f"neighbours' {rel[:, 1:].sum(1).max():.2f}"
+        )
+    relf = mi.Float(rel.astype(np.float32).ravel())
+    cum = np.cumsum(rel, 1).astype(np.float32)
+    u_pick = rng.next_float32()
+    pick_a = u_pick < p_a
+    c0 = dr.gather(mi.Float, mi.Float(cum[:, 0]), det)
+    c1 = dr.gather(mi.Float, mi.Float(cum[:, 1]), det)
+    c2 = dr.gather(mi.Float, mi.Float(cum[:, 2]), det)
+    one, two, three = mi.UInt32(1), mi.UInt32(2), mi.UInt32(3)
+    rel_i = dr.select(
+        u_pick < c0, mi.UInt32(0), dr.select(u_pick < c1, one, dr.select(u_pick < c2, two, three))
+    )
+    fx, fy, _ = _sample_film(tr, det ^ rel_i, rng)
     da = dr.normalize(mi.Vector3f(fx - q.x, fy - q.y, -tr.f))
     # strategy (b): cos^n lobe about -z
     u1, u2 = rng.next_float32(), rng.next_float32()
@@ -415,8 +477,13 @@ def _detector_values(scene: SensorScene, frame: _Frame, det, n_lanes: int, seed:
     cos_i = dr.maximum(-d.z, 0.0)
     resp = dr.power(cos_i, nexp) if nexp != 1.0 else cos_i
     pdf_b = (nexp + 1.0) / (2 * math.pi) * resp
-    pdf_a = _own_film_pdf(tr, det, q, d) if p_a > 0 else mi.Float(0.0)
-    pdf = p_a * pdf_a + (1 - p_a) * pdf_b
+    pdf_a = mi.Float(0.0)
+    if p_a > 0:
+        for i in range(4):
+            if np.any(rel[:, i] > 0):
+                w_i = dr.gather(mi.Float, relf, det * 4 + i)
+                pdf_a += w_i * _film_pdf(tr, det ^ i, q, d)
+    pdf = pdf_a + (1 - p_a) * pdf_b
     active = (pdf > 0) & (cos_i > 0)
     lum, fid = tr.radiance(q, d, rng, active, led_visible=False)
     val = dr.select(active, lum * resp / pdf, 0.0)

@@ -169,8 +169,11 @@ class Renderer:
 
     def _payload(self, kind: str, cfg: SceneConfig, texture: Texture, **kw) -> dict:
         p = self.mask_params
+        from ..render import ESTIMATOR_VERSION
+
         return {
             "kind": kind,
+            "estimator": ESTIMATOR_VERSION,
             "geometry": self.geometry.to_dict(),
             "scene": cfg.to_dict(),
             "mask": {

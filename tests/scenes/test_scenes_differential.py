@@ -151,3 +151,37 @@ def test_bad_sample_counts_are_refused():
         plan(1 << 12, batches=1)
     points, n_batch, per_launch = plan(1 << 18)
     assert points * n_batch == 1 << 18 and n_batch >= 16 and n_batch % per_launch == 0
+
+
+def test_crosstalk_sampling_aims_at_the_films_on_the_leds_side():
+    from scenes import render as R
+
+    led = R.crosstalk_sampling(_scene("led"))
+    # cos+ / cos- (x = -d/2) aim more at the sin films (x = +d/2, towards the LED at x = 6 cm)
+    for k in (0, 1):
+        assert led[k, 2] == led[k, 3] == R.CROSSTALK_SAMPLING_LED
+        assert led[k, 1 - k] == R.CROSSTALK_SAMPLING
+    assert np.all(led[2:, :][led[2:, :] > 0] == R.CROSSTALK_SAMPLING)  # nothing beyond sin
+    assert np.all(np.diag(led) == 0)
+    day = R.crosstalk_sampling(_scene("daylight"))
+    assert np.all(day[~np.eye(4, dtype=bool)] == R.CROSSTALK_SAMPLING_SKY)
+    assert np.all(R.crosstalk_sampling(_scene("led", baffles=True)) == 0)
+
+
+def test_stock_estimator_samples_the_leds_crosstalk_without_bias_and_with_less_noise(
+    monkeypatch,
+):
+    """At 0.8 h_nom the LED sits 9 mm above the ground, where the cos detectors' crosstalk
+    through the sin films lands: sampling those films cuts the standard error of cos+ and
+    cos- by more than 2x, and both estimates agree within their errors."""
+    from scenes import render as R
+    from scenes.scene import Pose
+
+    pose = Pose(0.01, -0.02, 0.7, 0.8 * SensorGeometry().h_nom_m)
+    new = R.measure(_scene("led"), pose, 1 << 18, seed=5)
+    monkeypatch.setattr(R, "CROSSTALK_SAMPLING_LED", 0.0)
+    monkeypatch.setattr(R, "CROSSTALK_SAMPLING", 0.0)
+    old = R.measure(_scene("led"), pose, 1 << 18, seed=5)
+    assert np.all(new.stderr[:2] < old.stderr[:2] / 2), (new.stderr, old.stderr)
+    z = np.abs(new.irradiance - old.irradiance) / np.hypot(new.stderr, old.stderr)
+    assert np.all(z < 4.5), z
