@@ -44,8 +44,16 @@ def register(sub) -> None:
         action="store_true",
         help="fit without the crosstalk term (shows what ignoring it costs)",
     )
-    p.add_argument("--fix-exponent", action="store_true", help="keep n = 1 (do not fit it)")
-    p.add_argument("--fix-blur", action="store_true", help="keep the nominal blur width")
+    p.add_argument(
+        "--fit-exponent",
+        action="store_true",
+        help="fit the photodiodes' directional exponent n (default: the design's n = 1)",
+    )
+    p.add_argument(
+        "--fit-blur",
+        action="store_true",
+        help="fit the photodiodes' effective side (default: the nominal side)",
+    )
     p.add_argument(
         "--no-extras",
         action="store_true",
@@ -85,8 +93,8 @@ def _run(args: argparse.Namespace) -> int:
         mask_params=params,
         geometry=SensorGeometry(h_nom_m=args.h_nom),
         crosstalk_term=not args.no_crosstalk_term,
-        fit_exponent=not args.fix_exponent,
-        fit_blur=not args.fix_blur,
+        fit_exponent=args.fit_exponent,
+        fit_blur=args.fit_blur,
         extras=not args.no_extras,
         fast_resolution=args.fast_resolution,
     )

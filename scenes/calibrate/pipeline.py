@@ -106,9 +106,9 @@ SCALE_SPECS = {
         terrain_poses=3,
         recovery_poses=2,
         recover_side_scale=1.6,
-        diff_spp=1 << 18,
+        diff_spp=1 << 20,
         diff_traj_steps=500,
-        diff_traj_spp=1 << 16,
+        diff_traj_spp=1 << 17,
     ),
     "full": ScaleSpec(
         fit_heights=(0.75, 0.8, 0.875, 0.95, 1.0, 1.05, 1.125, 1.2, 1.25),
@@ -288,6 +288,14 @@ class CalibrationSettings:
         variant: Mitsuba variant (None: the default of :mod:`scenes.variant`).
         mask_params, geometry: the sensor rendered and fitted.
         crosstalk_term, fit_exponent, fit_blur: fit settings (no effect on the renders).
+            ``fit_exponent`` / ``fit_blur`` free the photodiodes' directional exponent n and
+            effective side (off by default: the design's n = 1 and nominal side are kept).
+            On renders of the nominal photodiodes the kernel fit finds n = 1.022 +- 0.003
+            and a blur scale of 1.019 +- 0.0006 (the weight-map model's 2 mm texels; 1.004
+            at 1 mm), and those biases cost the differential signals (daylight s_cos 2.1 %
+            beyond noise fitted, 1.0 % held: docs/calibration.md). Free them for
+            photodiodes whose response is not the design's (the recovery study measures
+            what the fit then finds).
         extras: also the trajectory, gradients, recovery and terrain/tilt studies.
         fast_resolution: the calibrated optics simulator's fast-path grid (samples per mask
             width, ``OpticsSettings.fast_resolution``, in [8, 512]) in every validation;
@@ -305,8 +313,8 @@ class CalibrationSettings:
     mask_params: MaskParams = FIXED_GABOR
     geometry: SensorGeometry = field(default_factory=SensorGeometry)
     crosstalk_term: bool = True
-    fit_exponent: bool = True
-    fit_blur: bool = True
+    fit_exponent: bool = False
+    fit_blur: bool = False
     extras: bool = True
     fast_resolution: int = 128
 

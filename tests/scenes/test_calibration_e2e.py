@@ -21,8 +21,17 @@ def test_tiny_calibration_end_to_end(tmp_path):
     from scenes.calibrate import CalibrationSettings, run_calibration
 
     cache = tmp_path / "cache"
+    # by default the photodiodes' n and side are the design's (the kernel fit's biases on
+    # them cost the differential signals: docs/calibration.md); here they are fitted
+    default = CalibrationSettings(tmp_path / "x", "tiny")
+    assert not default.fit_exponent and not default.fit_blur
     settings = CalibrationSettings(
-        tmp_path / "a", "tiny", cache_dir=cache, lights=("ambient", "led")
+        tmp_path / "a",
+        "tiny",
+        cache_dir=cache,
+        lights=("ambient", "led"),
+        fit_exponent=True,
+        fit_blur=True,
     )
     s = run_calibration(settings)
     assert s.renders["rendered"] > 0
@@ -66,12 +75,14 @@ def test_tiny_calibration_end_to_end(tmp_path):
             settings,
             out_dir=tmp_path / "b",
             fit_exponent=False,
+            fit_blur=False,
             crosstalk_term=False,
             extras=False,
         )
     )
     assert s2.renders["rendered"] == 0 and s2.renders["cached"] > 0
     assert s2.parameters["directional_exponent"][0] == 1.0
+    assert s2.parameters["blur_scale"][0] == 1.0
     assert "crosstalk_scale_led" not in s2.parameters
     assert s2.trajectory is None and "Moving trajectory" not in s2.report_path.read_text()
     _summary_matches_report(s2)  # the differential validation is not an extra
