@@ -92,7 +92,7 @@ SCALE_SPECS = {
     ),
     "small": ScaleSpec(
         fit_heights=(0.75, 0.875, 1.0, 1.125, 1.25),
-        kernel_spp=1 << 18,
+        kernel_spp=1 << 20,
         val_textures=("gravel", "tiles-2", "wood-3", "carpet-1"),
         val_poses_per_texture=3,
         signal_spp=1 << 18,
