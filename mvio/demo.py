@@ -138,6 +138,7 @@ def _calibration(out: Path, sc: DemoScale, log) -> dict:
         "differential_table": differential_table(load_summary(s.summary_path)["differential"]),
         "figures": {k: str(v) for k, v in s.figures.items()},
         "parameters": {k: [float(x) for x in v] for k, v in s.parameters.items()},
+        "held": dict(s.held),
         "validation": s.validation.metrics,
         "trajectory": s.trajectory.metrics if s.trajectory else {},
         "gradients": s.gradients.metrics if s.gradients else {},
@@ -311,6 +312,9 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
     ]
     for k, (v, e) in cal["parameters"].items():
         L.append(f"| {k} | {_fmt(v)} | {_fmt(e)} |")
+    if cal["held"]:
+        held = ", ".join(f"{k} = {_fmt(v)}" for k, v in cal["held"].items())
+        L += ["", f"Held at the design's values (not fitted): {held}."]
     L += ["", "Differential signals s_cos, s_sin rendered directly, against the simulator:", ""]
     L += cal["differential_table"] + [""]
     L += ["Validation on renders not used in the fit:", ""]
@@ -449,8 +453,9 @@ def run_demo(
     }
     keys = {
         "calibration": _key(
-            # the literal: records from before the differential table are run again
-            [base["calibration"], base["calibration_lights"], base["calibration_extras"], "diff-1"]
+            # the literal: records from before the differential table, or before the held
+            # parameters and the renders' supersampled films (diff-2), are run again
+            [base["calibration"], base["calibration_lights"], base["calibration_extras"], "diff-2"]
         ),
         "codesign": _key(
             [base["train_scale"], base["epochs"], base["seeds"], _config_path("quick").read_text()]

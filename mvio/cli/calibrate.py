@@ -99,10 +99,15 @@ def _run(args: argparse.Namespace) -> int:
         fast_resolution=args.fast_resolution,
     )
     s = run_calibration(settings, progress=say)
-    n, b = s.parameters["directional_exponent"], s.parameters["blur_scale"]
-    print(
-        f"directional exponent n = {n[0]:.4f} +- {n[1]:.4f}; blur scale = {b[0]:.4f} +- {b[1]:.4f}"
-    )
+    for name, label in (
+        ("directional_exponent", "directional exponent n"),
+        ("blur_scale", "blur scale"),
+    ):
+        if name in s.parameters:
+            v, e = s.parameters[name]
+            print(f"{label} = {v:.4f} +- {e:.4f} (fitted)")
+        else:
+            print(f"{label} = {s.held[name]:.4f} (held at the design's value)")
     for lt, d in s.validation.metrics.items():
         print(
             f"{lt}: detector rel. RMS before {100 * d['before']['rel_rms_detectors']:.2f} %, "

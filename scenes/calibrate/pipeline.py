@@ -891,14 +891,16 @@ class CalibrationResult:
 
     @property
     def parameters(self) -> dict:
-        """name -> (value, standard error) of every fitted parameter."""
+        """name -> (value, standard error) of every fitted parameter (those in :attr:`held`
+        are not: they were not fitted)."""
         f = self.detector.fit
         a = self.settings.geometry.photodiode_side_m
-        params = {
-            "directional_exponent": f.exponent,
-            "blur_scale": f.blur_scale,
-            "photodiode_side_m": (f.blur_scale[0] * a, f.blur_scale[1] * a),
-        }
+        params = {}
+        if not f.fixed.get("exponent", False):
+            params["directional_exponent"] = f.exponent
+        if not f.fixed.get("blur", False):
+            params["blur_scale"] = f.blur_scale
+            params["photodiode_side_m"] = (f.blur_scale[0] * a, f.blur_scale[1] * a)
         for lt, v in f.gamma.items():
             params[f"light_level_{lt}"] = v
         for lt, v in f.crosstalk.items():
@@ -909,6 +911,21 @@ class CalibrationResult:
                 of.stderr.get("reference_irradiance_w_m2", 0.0),
             )
         return params
+
+    @property
+    def held(self) -> dict:
+        """name -> value of the detector parameters held at the design's values (the
+        settings' ``fit_exponent`` / ``fit_blur`` off)."""
+        f = self.detector.fit
+        out = {}
+        if f.fixed.get("exponent", False):
+            out["directional_exponent"] = float(f.exponent[0])
+        if f.fixed.get("blur", False):
+            out["blur_scale"] = float(f.blur_scale[0])
+            out["photodiode_side_m"] = float(
+                f.blur_scale[0] * self.settings.geometry.photodiode_side_m
+            )
+        return out
 
     @property
     def kernels(self) -> dict:

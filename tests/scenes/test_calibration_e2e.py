@@ -81,8 +81,13 @@ def test_tiny_calibration_end_to_end(tmp_path):
         )
     )
     assert s2.renders["rendered"] == 0 and s2.renders["cached"] > 0
-    assert s2.parameters["directional_exponent"][0] == 1.0
-    assert s2.parameters["blur_scale"][0] == 1.0
+    assert s2.held == {
+        "directional_exponent": 1.0,
+        "blur_scale": 1.0,
+        "photodiode_side_m": settings.geometry.photodiode_side_m,
+    }
+    assert "directional_exponent" not in s2.parameters and "blur_scale" not in s2.parameters
+    assert s.held == {}  # the first run fitted both
     assert "crosstalk_scale_led" not in s2.parameters
     assert s2.trajectory is None and "Moving trajectory" not in s2.report_path.read_text()
     _summary_matches_report(s2)  # the differential validation is not an extra
