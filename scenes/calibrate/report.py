@@ -24,6 +24,11 @@ from .pipeline import (
 SUMMARY_SCHEMA = "mvio-calibration-summary/1"
 
 
+def _se(res, name: str, stderr: float) -> str:
+    """A fitted parameter's standard error, or "held" for one kept at the design's value."""
+    return "held" if name in res.held else f"{stderr:.4f}"
+
+
 def _plt():
     import matplotlib
 
@@ -201,6 +206,7 @@ def summary(res: CalibrationResult) -> dict:
             },
             "detectors": res.validation.metrics,
             "parameters": res.parameters,
+            "held": res.held,
             "renders": res.renders,
         }
     )
@@ -352,11 +358,12 @@ def write_report(res: CalibrationResult) -> tuple[dict, Path]:
         "",
         "| parameter | value | stderr | nominal |",
         "|---|---:|---:|---:|",
-        f"| directional exponent n | {f.exponent[0]:.4f} | {f.exponent[1]:.4f} | 1 |",
+        f"| directional exponent n | {f.exponent[0]:.4f} | "
+        f"{_se(res, 'directional_exponent', f.exponent[1])} | 1 |",
         f"| blur scale (effective / nominal photodiode side) | {f.blur_scale[0]:.4f} | "
-        f"{f.blur_scale[1]:.4f} | 1 |",
+        f"{_se(res, 'blur_scale', f.blur_scale[1])} | 1 |",
         f"| effective photodiode side, mm | {f.blur_scale[0] * a * 1e3:.4f} | "
-        f"{f.blur_scale[1] * a * 1e3:.4f} | {a * 1e3:g} |",
+        f"{_se(res, 'photodiode_side_m', f.blur_scale[1] * a * 1e3)} | {a * 1e3:g} |",
     ]
     for lt, (v, s) in f.gamma.items():
         L.append(f"| light level {lt} (full model, 1 = nominal) | {v:.4f} | {s:.4f} | 1 |")
