@@ -83,7 +83,7 @@ from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
 from .analytic import AnalyticalDecoder
-from .config import Config, loads_config
+from .config import Config, loads_config, recorded_source
 from .stats import (
     UNRESOLVED,
     WITHIN,
@@ -107,6 +107,11 @@ from .train import (
     select_device,
     train,
 )
+
+TEST_ERR = "test_err_m_s"
+"""Key of a cell's per-window test errors (prediction - target, m/s; ablation and curve
+cells alike), in the order of the data set's test windows, drawn with the run's seeded
+evaluation noise (the draws of its own test evaluation)."""
 
 VARIANTS: dict[str, dict] = {
     "learned_gabor": {"label": "Learned Gabors (ours)", "kind": "gabor", "learnable": True},
@@ -156,8 +161,9 @@ class _Prepared:
     """Data sets and prepared views per (band layout, height range, split), each built on
     first use (a process that only reads complete cells builds nothing but the split)."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, progress: bool = True):
         self.cfg = cfg
+        self.progress = progress
         self.cache: dict = {}
         self.datasets: dict = {}
         self._inputs: tuple | None = None
@@ -180,7 +186,11 @@ class _Prepared:
         key = (layout, split, rng)
         if key not in self.cache:
             self.cache[key] = D.prepare_windows(
-                windows, _band_mask(layout, self.cfg), self.cfg, desc=f"prepare {split} {rng:g}"
+                windows,
+                _band_mask(layout, self.cfg),
+                self.cfg,
+                desc=f"prepare {split} {rng:g}",
+                progress=self.progress,
             )
         return self.cache[key]
 
@@ -325,7 +335,7 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
         "config_hash": h,
         "run": str(d.relative_to(out)),
         "test": error_stats(pred, target),
-        "test_err_m_s": (pred - target).tolist(),
+        TEST_ERR: (pred - target).tolist(),
         "computed_on": machine_description(select_device(vcfg)),
         **extra,
     }
@@ -495,7 +505,7 @@ def _job_main(index, cfg, out, cells, height_ranges, stop, msgs, parent_pid) -> 
     torch.set_num_threads(1)
     sys.stdout.reconfigure(line_buffering=True)  # whole lines from both jobs
     out = Path(out)
-    P = _Prepared(cfg)
+    P = _Prepared(cfg, progress=False)  # jobs show no progress bars
     current: list[Cell] = []
 
     def send(kind: str, text: str = "") -> None:
@@ -681,8 +691,8 @@ def compare(res_ablation: dict, a: str, b: str) -> dict:
     ra = [sa[s]["test"]["rmse_m_s"] for s in seeds]
     rb = [sb[s]["test"]["rmse_m_s"] for s in seeds]
     out["seeds_ci"] = paired_t_ci(ra, rb).to_dict() if len(seeds) >= 2 else None
-    ea = np.array([sa[s]["test_err_m_s"] for s in seeds])
-    eb = np.array([sb[s]["test_err_m_s"] for s in seeds])
+    ea = np.array([sa[s][TEST_ERR] for s in seeds])
+    eb = np.array([sb[s][TEST_ERR] for s in seeds])
     out["windows_ci"] = paired_bootstrap_rmse_ci(ea, eb, n_boot=N_BOOT, seed=0).to_dict()
     return out
 
@@ -701,8 +711,8 @@ def compare_ratio(res_ablation: dict, a: str, b: str, limit: float) -> dict:
     seeds = [s for s in sa if s in sb]
     ratios = [sa[s]["test"]["rmse_m_s"] / sb[s]["test"]["rmse_m_s"] for s in seeds]
     seeds_ci = _ratio_interval(t_ci(ratios)) if len(seeds) >= 2 else None
-    ea = np.array([sa[s]["test_err_m_s"] for s in seeds])
-    eb = np.array([sb[s]["test_err_m_s"] for s in seeds])
+    ea = np.array([sa[s][TEST_ERR] for s in seeds])
+    eb = np.array([sb[s][TEST_ERR] for s in seeds])
     windows_ci = _ratio_interval(paired_bootstrap_rmse_ratio_ci(ea, eb, n_boot=N_BOOT, seed=0))
     intervals = [None if seeds_ci is None else (seeds_ci["lo"], seeds_ci["hi"])]
     intervals.append((windows_ci["lo"], windows_ci["hi"]))
@@ -782,11 +792,11 @@ def ablate(
         # the preparation's and prediction's float sums depend on the thread count: a cell
         # computed here matches a job's (or another machine's) bits only at the same count
         torch.set_num_threads(cfg.train.threads)
-    P = _Prepared(cfg)
+    P = _Prepared(cfg, progress)
     base_ranges = (cfg.data.height_range_frac, cfg.data.test_height_range_frac)
     results: dict = {
         "config": cfg.name,
-        "config_source": cfg.source,
+        "config_source": recorded_source(cfg.source),
         "scale": scale,
         "seeds": list(seeds),
         "data_seed": cfg.data_seed,

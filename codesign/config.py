@@ -591,6 +591,16 @@ def load_config(path: str | Path) -> Config:
     return config_from_dict(data, str(p))
 
 
+def recorded_source(source: str) -> str:
+    """A config's ``source`` as results files record it: a shipped config relative to the
+    repository (``configs/study.toml``, the same on every machine), any other as given."""
+    p = Path(source)
+    root = shipped_config_dir()
+    if p.is_absolute() and p.parent == root:
+        return f"{root.name}/{p.name}"
+    return source
+
+
 def shipped_config_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "configs"
 

@@ -65,8 +65,8 @@ import torch
 from optics.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
 
 from . import data as D
-from .ablate import cell_dir, cell_hash, predict_run, read_cell, train_cell
-from .config import Config, ConfigError, config_from_dict
+from .ablate import TEST_ERR, cell_dir, cell_hash, predict_run, read_cell, train_cell
+from .config import Config, ConfigError, config_from_dict, recorded_source
 from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
 from .train import (
     CHECKPOINT,
@@ -82,9 +82,6 @@ from .train import (
 PAPER_RMSE_M_S = 0.004
 """Held-out speed RMSE of the paper's robot model (Sec. V-C), m/s."""
 CELL_FILE = "curve_cell.json"
-TEST_ERR = "test_err_m_s"
-"""Key of a curve cell's per-window test errors (prediction - target, m/s), drawn with the
-run's seeded evaluation noise, the draws of its own test evaluation in ``metrics.json``."""
 PLATEAU_TOL = 0.05
 """A run has reached a plateau when its validation RMSE is within this fraction above it."""
 OVERRIDE_TABLES = ("train", "tcn", "streaming", "electronics")
@@ -392,8 +389,9 @@ class _Data:
     """The curve's data set and its prepared views, built on first use (a rerun whose runs
     are all complete builds nothing)."""
 
-    def __init__(self, base: Config):
+    def __init__(self, base: Config, progress: bool = True):
         self.base = base
+        self.progress = progress
         self.ds: D.Dataset | None = None
         self.prepared: dict[str, D.PreparedSet] = {}
 
@@ -402,7 +400,9 @@ class _Data:
             self.ds = D.build_dataset(self.base)
             band = build_mask(self.base)  # prepared views depend on the band layout only
             for s in D.SPLITS:
-                self.prepared[s] = D.prepare_windows(self.ds.windows[s], band, self.base)
+                self.prepared[s] = D.prepare_windows(
+                    self.ds.windows[s], band, self.base, progress=self.progress
+                )
         train = D.PreparedSet(self.prepared["train"].all.select(slice(0, n)))  # a view
         return subset_dataset(self.ds, n), {**self.prepared, "train": train}
 
@@ -832,11 +832,11 @@ def curve(
         raise CurveError(f"the plan's runs live under {str(plan.out)!r}, not {str(out)!r}")
     out.mkdir(parents=True, exist_ok=True)
     plan.base.save(out / "config.toml")
-    data = _Data(plan.base)
+    data = _Data(plan.base, progress)
     b = plan.base.data
     res: dict = {
         "config": plan.base.name,
-        "config_source": plan.base.source,
+        "config_source": recorded_source(plan.base.source),
         "scale": plan.scale,
         "machine": machine_description(torch.device("cpu")),
         "windows_data": {

@@ -380,8 +380,10 @@ def prepare_windows(
     chunk: int = 32,
     terrain_chunk: int = 4,
     desc: str = "prepare",
+    progress: bool = True,
 ) -> PreparedSet:
-    """Run :func:`optics.simulator.prepare` over all windows, in chunks.
+    """Run :func:`optics.simulator.prepare` over all windows, in chunks (a progress bar
+    named ``desc`` unless ``progress`` is False or there is only one chunk).
 
     Windows on terrain or with an attitude go in chunks of ``terrain_chunk``: their height
     rasters (0.25 mm nodes over each window's path, float64) would be too large at 32."""
@@ -390,7 +392,7 @@ def prepare_windows(
     if shaped:
         chunk = min(chunk, terrain_chunk)
     parts = []
-    for i0 in tqdm(range(0, n, chunk), desc=desc, leave=False, disable=n <= chunk):
+    for i0 in tqdm(range(0, n, chunk), desc=desc, leave=False, disable=not progress or n <= chunk):
         sl = slice(i0, min(n, i0 + chunk))
         kw = {}
         if shaped:  # else exactly the planar call

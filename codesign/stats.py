@@ -146,6 +146,31 @@ def rmse_difference(err_a, err_b) -> float:
     return float(np.mean(np.sqrt(np.mean(a**2, 1)) - np.sqrt(np.mean(b**2, 1))))
 
 
+_BOOT_CHUNK = 256  # resamples drawn at once: keeps the index array small
+
+
+def _bootstrap_quantiles(sq_errors, statistic, level: float, n_boot: int, seed: int):
+    """Percentile interval (lo, hi) of ``statistic`` over window resamples.
+
+    ``sq_errors``: squared per-window errors, arrays of shape (seeds, windows) with column j
+    the same window in each; every resample draws window indices with replacement once and
+    uses them for every array and every seed (pairing). ``statistic(*rmse)`` maps the
+    resampled RMSEs, one (seeds, chunk) array per input, to a (chunk,) array.
+    """
+    _check_level(level)
+    if n_boot < 100:
+        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
+    n = sq_errors[0].shape[-1]
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for i0 in range(0, n_boot, _BOOT_CHUNK):
+        idx = rng.integers(0, n, size=(min(_BOOT_CHUNK, n_boot - i0), n))
+        rmse = tuple(np.sqrt(sq[:, idx].mean(-1)) for sq in sq_errors)
+        stats[i0 : i0 + idx.shape[0]] = statistic(*rmse)
+    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
+    return float(lo), float(hi)
+
+
 def paired_bootstrap_rmse_ci(
     err_a, err_b, level: float = 0.95, n_boot: int = 4000, seed: int = 0
 ) -> Interval:
@@ -157,25 +182,15 @@ def paired_bootstrap_rmse_ci(
         n_boot: bootstrap resamples (>= 100); seed: the resampling generator's seed (fixed,
             so a table is reproducible).
     """
-    _check_level(level)
-    if n_boot < 100:
-        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
     a, b = _paired_errors(err_a, err_b)
-    n = a.shape[1]
-    sa, sb = a**2, b**2
-    rng = np.random.default_rng(seed)
-    stats = np.empty(n_boot)
-    for i0 in range(0, n_boot, 256):  # chunks keep the index array small
-        idx = rng.integers(0, n, size=(min(256, n_boot - i0), n))
-        ra = np.sqrt(sa[:, idx].mean(-1))  # (seeds, chunk)
-        rb = np.sqrt(sb[:, idx].mean(-1))
-        stats[i0 : i0 + idx.shape[0]] = (ra - rb).mean(0)
-    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
-    k = a.shape[0]
+    n, k = a.shape[1], a.shape[0]
+    lo, hi = _bootstrap_quantiles(
+        (a**2, b**2), lambda ra, rb: (ra - rb).mean(0), level, n_boot, seed
+    )
     return Interval(
         rmse_difference(a, b),
-        float(lo),
-        float(hi),
+        lo,
+        hi,
         level,
         n,
         f"paired bootstrap over {n} test windows ({n_boot} resamples"
@@ -194,26 +209,18 @@ def bootstrap_rmse_ci(err, level: float = 0.95, n_boot: int = 4000, seed: int = 
     over windows) covers the finite test set as if its windows were independent: it is a
     lower bound on the test-set uncertainty, and says nothing about training variability.
     """
-    _check_level(level)
-    if n_boot < 100:
-        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
     e = np.asarray(err, dtype=np.float64)
     if e.ndim != 1 or e.size < 2:
         raise ValueError(f"per-window errors must be 1-D with >= 2 windows, got {e.shape}")
     if not np.all(np.isfinite(e)):
         raise ValueError("per-window errors must be finite")
     n = e.size
-    sq = e**2
-    rng = np.random.default_rng(seed)
-    stats = np.empty(n_boot)
-    for i0 in range(0, n_boot, 256):
-        idx = rng.integers(0, n, size=(min(256, n_boot - i0), n))
-        stats[i0 : i0 + idx.shape[0]] = np.sqrt(sq[idx].mean(-1))
-    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
+    sq = e[None] ** 2
+    lo, hi = _bootstrap_quantiles((sq,), lambda r: r[0], level, n_boot, seed)
     return Interval(
         float(np.sqrt(sq.mean())),
-        float(lo),
-        float(hi),
+        lo,
+        hi,
         level,
         n,
         f"bootstrap over {n} test windows ({n_boot} resamples)",
@@ -261,26 +268,19 @@ def paired_bootstrap_rmse_ratio_ci(
     ratio RMSE(A) / RMSE(B). ``significant`` of the result refers to zero, meaningless for
     a ratio: compare the bounds with the ratio of interest (:func:`ratio_verdict`).
     """
-    _check_level(level)
-    if n_boot < 100:
-        raise ValueError(f"n_boot must be >= 100, got {n_boot}")
     est = rmse_ratio(err_a, err_b)
     a, b = _paired_errors(err_a, err_b)
-    n = a.shape[1]
-    sa, sb = a**2, b**2
-    rng = np.random.default_rng(seed)
-    stats = np.empty(n_boot)
-    for i0 in range(0, n_boot, 256):
-        idx = rng.integers(0, n, size=(min(256, n_boot - i0), n))
-        rb = np.sqrt(sb[:, idx].mean(-1))  # (seeds, chunk); a resample of zeros only: inf
+    n, k = a.shape[1], a.shape[0]
+
+    def mean_ratio(ra, rb):  # a resample of B's zero errors only: inf
         with np.errstate(divide="ignore", invalid="ignore"):
-            stats[i0 : i0 + idx.shape[0]] = (np.sqrt(sa[:, idx].mean(-1)) / rb).mean(0)
-    lo, hi = np.quantile(stats, [0.5 - level / 2, 0.5 + level / 2])
-    k = a.shape[0]
+            return (ra / rb).mean(0)
+
+    lo, hi = _bootstrap_quantiles((a**2, b**2), mean_ratio, level, n_boot, seed)
     return Interval(
         est,
-        float(lo),
-        float(hi),
+        lo,
+        hi,
         level,
         n,
         f"paired bootstrap over {n} test windows ({n_boot} resamples"

@@ -77,6 +77,8 @@ class StreamingSettings:
             [0, 10] (a burn-in for the DC tracker, the bank and the GRU state).
         lr: Adam learning rate of the streaming decoder's weights, >= 0 (0: ``[train] lr``,
             the TCN's).
+        mask_lr: Adam learning rate of the masks when they are trained with this decoder,
+            >= 0 (0: ``[train] mask_lr``, the TCN's).
     """
 
     frontend: str = "quadrature_bank"
@@ -88,6 +90,7 @@ class StreamingSettings:
     supervise_every_s: float = 0.0
     supervise_from_s: float = 0.3
     lr: float = 0.0
+    mask_lr: float = 0.0
 
     def __post_init__(self) -> None:
         if self.frontend not in FRONTENDS:
@@ -123,6 +126,10 @@ class StreamingSettings:
             )
         if not (self.lr >= 0 and math.isfinite(self.lr)):
             raise ValueError(f"streaming lr must be >= 0 (0: [train] lr), got {self.lr!r}")
+        if not (self.mask_lr >= 0 and math.isfinite(self.mask_lr)):
+            raise ValueError(
+                f"streaming mask_lr must be >= 0 (0: [train] mask_lr), got {self.mask_lr!r}"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -131,10 +138,11 @@ class StreamingSettings:
 
     def inert_fields(self) -> tuple[str, ...]:
         """Training settings that leave the trained decoder as it was before they existed:
-        ``lr = 0`` (it is ``[train] lr``, which the config holds) and the supervision pair
-        when only the last sample is supervised. :meth:`codesign.config.Config.identity`
-        leaves them out, so cells trained before them keep their content hashes."""
-        out = ("lr",) if self.lr == 0 else ()
+        ``lr = 0`` and ``mask_lr = 0`` (they are ``[train]``'s, which the config holds) and
+        the supervision pair when only the last sample is supervised.
+        :meth:`codesign.config.Config.identity` leaves them out, so cells trained before
+        them keep their content hashes."""
+        out = tuple(k for k in ("lr", "mask_lr") if getattr(self, k) == 0)
         if self.supervise_every_s == 0:
             out += ("supervise_every_s", "supervise_from_s")
         return out

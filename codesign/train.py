@@ -428,11 +428,16 @@ def shard(w: D.Windows, rank: int, world: int) -> D.Windows:
 
 
 def make_split_data(
-    windows: D.Windows, mask: Mask, cfg: Config, prepared: D.PreparedSet | None = None, desc=""
+    windows: D.Windows,
+    mask: Mask,
+    cfg: Config,
+    prepared: D.PreparedSet | None = None,
+    desc: str = "",
+    progress: bool = True,
 ) -> SplitData:
     """Cache a split for a mask: prepared views if it is learned, optical signals if fixed."""
     if prepared is None:
-        prepared = D.prepare_windows(windows, mask, cfg, desc=desc)
+        prepared = D.prepare_windows(windows, mask, cfg, desc=desc, progress=progress)
     if mask_is_learned(mask):
         return SplitData(windows, prepared, None)
     return SplitData(windows, None, D.optical_signals(prepared, mask, cfg))
@@ -672,6 +677,8 @@ class TrainResult:
     metrics: dict
     model: CodesignModel
     steps: int
+    main: bool = True
+    """Whether this process is the one that reports (rank 0 of a torchrun launch)."""
 
 
 def _lr_factor(step: int, total: int, final: float) -> float:
@@ -788,7 +795,7 @@ def train(
     for s in D.SPLITS:
         w = shard(ds.windows[s], d.rank, d.world)
         pre = None if prepared is None else prepared.get(s)
-        splits[s] = make_split_data(w, mask, cfg, pre, desc=f"prepare {s}")
+        splits[s] = make_split_data(w, mask, cfg, pre, desc=f"prepare {s}", progress=progress)
     train_sd = splits["train"]
     if len(train_sd) < 1:
         raise TrainError("no training windows on this process")
@@ -828,10 +835,11 @@ def train(
     if tr.compile:
         model.decoder = torch.compile(model.decoder)
     mask_params = [p for p in model.mask.parameters() if p.requires_grad]
-    decoder_lr = tr.lr
+    decoder_lr, mask_lr = tr.lr, tr.mask_lr
     ends = None  # the samples of a window where the loss is taken (None: the last only)
     if cfg.decoder == "streaming":
         decoder_lr = cfg.streaming.lr or tr.lr
+        mask_lr = cfg.streaming.mask_lr or tr.mask_lr
         span = cfg.data.target_span_samples
         e = cfg.streaming.supervision_ends(cfg.data.window_samples, span)
         ends = e if len(e) > 1 else None
@@ -839,11 +847,11 @@ def train(
         {"params": list(model.tcn.parameters()), "lr": decoder_lr, "weight_decay": tr.weight_decay}
     ]
     if mask_params:
-        groups.append({"params": mask_params, "lr": tr.mask_lr, "weight_decay": 0.0})
+        groups.append({"params": mask_params, "lr": mask_lr, "weight_decay": 0.0})
     opt = torch.optim.Adam(groups)
     if ckpt is not None:
         opt.load_state_dict(ckpt["optimizer"])
-    base_lrs = [decoder_lr, tr.mask_lr][: len(groups)]
+    base_lrs = [decoder_lr, mask_lr][: len(groups)]
 
     n_local = len(train_sd)
     if d.world > 1:  # every process takes the same number of steps: the smallest shard's
@@ -969,7 +977,7 @@ def train(
         metrics = _finish(cfg, out, model, splits, device, d, ds, step, t_start, evaluate_test)
     log.close()
     close_distributed(d)
-    return TrainResult(out, metrics, model, step)
+    return TrainResult(out, metrics, model, step, d.main)
 
 
 def _fingerprint(model: nn.Module) -> str:

@@ -58,7 +58,7 @@ import numpy as np
 
 from optics.io import derive_seed
 
-from .render import EPS_OFFSET, _Frame, _Tracer, crosstalk_sampling
+from .render import EPS_OFFSET, _Frame, _Tracer, cdf_segment, crosstalk_sampling
 from .scene import Pose, SensorScene, led_frame
 
 N_BATCHES = 16  # independent scrambles per measurement (the standard error's sample)
@@ -303,15 +303,8 @@ def _sample_film(setup: _Setup, tr: _Tracer, j, u_r, u_c, sigma: float):
     m = setup.m
 
     def search(cdf, base, u):
-        # first index i in [0, m) with cdf[base + i] > u, and where u lies in that segment
-        lo = mi.UInt32(0)
-        size = m
-        while size > 1:
-            half = size // 2
-            mid = lo + half
-            v = dr.gather(mi.Float, cdf, base + mid - 1)
-            lo = dr.select(v <= u, mid, lo)
-            size -= half
+        # the segment u falls in, and where u lies inside it
+        lo = cdf_segment(tr, cdf, base, u, m)
         c_lo = dr.select(lo > 0, dr.gather(mi.Float, cdf, base + lo - 1, lo > 0), 0.0)
         c_hi = dr.gather(mi.Float, cdf, base + lo)
         frac = dr.clip((u - c_lo) / dr.maximum(c_hi - c_lo, 1e-30), 0.0, 1.0 - 2.0**-24)

@@ -377,27 +377,30 @@ def crosstalk_sampling(scene: SensorScene) -> np.ndarray:
     return prob
 
 
+def cdf_segment(tr: _Tracer, cdf, base, u, m: int):
+    """First index i in [0, m) with cdf[base + i] > u: the segment of a piecewise-constant
+    CDF (m ascending values from ``base``, the last 1) that u falls in, by a branch-free
+    binary search of ceil(log2 m) gathers per lane."""
+    dr, mi = tr.dr, tr.mi
+    lo = mi.UInt32(0)
+    size = m
+    while size > 1:
+        half = size // 2
+        mid = lo + half
+        v = dr.gather(mi.Float, cdf, base + mid - 1)
+        lo = dr.select(v <= u, mid, lo)
+        size -= half
+    return lo
+
+
 def _sample_film(tr: _Tracer, k, rng):
     """Points on film k, distributed like its importance map; area pdf."""
     dr, mi = tr.dr, tr.mi
     s = tr.s
     m = s._imp_m
     u_r, u_c = rng.next_float32(), rng.next_float32()
-
-    def search(cdf, base, u):
-        # first index i in [0, m) of the segment with cdf[base + i] > u
-        lo = mi.UInt32(0)
-        size = m
-        while size > 1:
-            half = size // 2
-            mid = lo + half
-            v = dr.gather(mi.Float, cdf, base + mid - 1)
-            lo = dr.select(v <= u, mid, lo)
-            size -= half
-        return lo
-
-    row = search(s._row_cdf, k * m, u_r)
-    col = search(s._col_cdf, (k * m + row) * m, u_c)
+    row = cdf_segment(tr, s._row_cdf, k * m, u_r, m)
+    col = cdf_segment(tr, s._col_cdf, (k * m + row) * m, u_c, m)
     pmf = dr.gather(mi.Float, s._cell_pmf, (k * m + row) * m + col)
     cell = tr.w / m
     jx, jy = rng.next_float32(), rng.next_float32()

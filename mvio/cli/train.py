@@ -104,7 +104,7 @@ def _train(args) -> int:
         if res is None:
             print(f"{out} is a finished run (metrics.json): nothing to resume")
             return 0
-    if res.metrics.get("test"):
+    if res.main and res.metrics.get("test"):
         print(f"run folder: {res.out_dir}")
     return 0
 

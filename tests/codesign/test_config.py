@@ -8,6 +8,7 @@ from codesign.config import (
     config_from_dict,
     load_config,
     loads_config,
+    recorded_source,
     shipped_configs,
 )
 
@@ -21,6 +22,19 @@ def test_every_shipped_config_loads_and_round_trips():
         again = loads_config(cfg.dumps(), "roundtrip")
         assert again == cfg, p
         assert cfg.resolved().scale == 1.0
+
+
+def test_results_record_a_shipped_config_by_its_repository_path(tmp_path):
+    """A shipped config found by name is recorded as configs/NAME.toml (no machine's
+    absolute path in a results file); a user's file is recorded as it was given."""
+    cfg = load_config("quick")
+    assert cfg.source.endswith("quick.toml") and cfg.source != "configs/quick.toml"
+    assert recorded_source(cfg.source) == "configs/quick.toml"
+    mine = tmp_path / "configs" / "quick.toml"  # a folder of the same name elsewhere
+    mine.parent.mkdir()
+    mine.write_text(cfg.dumps())
+    assert recorded_source(load_config(mine).source) == str(mine)
+    assert recorded_source("rel/x.toml") == "rel/x.toml"
 
 
 def test_shipped_configs_match_the_paper_settings():

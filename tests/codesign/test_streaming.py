@@ -166,6 +166,7 @@ def test_supervision_samples_and_the_training_options():
         ({"supervise_from_s": 11.0}, "supervise_from_s"),
         ({"lr": -1e-3}, "lr must be >= 0"),
         ({"lr": math.nan}, "lr must be >= 0"),
+        ({"mask_lr": -1e-2}, "mask_lr must be >= 0"),
     ):
         with pytest.raises(ValueError, match=msg):
             StreamingSettings(**kw)
@@ -173,19 +174,27 @@ def test_supervision_samples_and_the_training_options():
     # before they existed; set, they are part of it
     base = variant_config(load_config("tiny"), "streaming")
     keys = set(tomllib.loads(base.identity())["streaming"])
-    assert keys.isdisjoint({"supervise_every_s", "supervise_from_s", "lr"}) and "hidden" in keys
-    c = base.with_section("streaming", supervise_every_s=0.1, lr=3e-3)
+    inert = {"supervise_every_s", "supervise_from_s", "lr", "mask_lr"}
+    assert keys.isdisjoint(inert) and "hidden" in keys
+    c = base.with_section("streaming", supervise_every_s=0.1, lr=3e-3, mask_lr=1e-2)
     table = tomllib.loads(c.identity())["streaming"]
     assert (table["supervise_every_s"], table["supervise_from_s"], table["lr"]) == (0.1, 0.3, 3e-3)
+    assert table["mask_lr"] == 1e-2
 
 
 def test_supervision_inside_the_window_and_its_own_learning_rate(tmp_path):
     """A streaming run with supervision every 0.02 s trains (its targets inside the window
     line up with the decoder's outputs at those samples), its decoder gets [streaming] lr
-    and the mask keeps [train] mask_lr."""
+    and its masks [streaming] mask_lr."""
     cfg = load_config("tiny").replace(decoder="streaming")
     cfg = cfg.with_section(
-        "streaming", hidden=8, head_hidden=4, lr=4e-3, supervise_every_s=0.02, supervise_from_s=0.9
+        "streaming",
+        hidden=8,
+        head_hidden=4,
+        lr=4e-3,
+        mask_lr=5e-3,
+        supervise_every_s=0.02,
+        supervise_from_s=0.9,
     )
     cfg = cfg.with_section("train", epochs=1, lr_decay=1.0, log_every=1, mse_warmup_steps=0)
     res = train(cfg, tmp_path / "run", progress=False, stop_after_steps=1, evaluate_test=False)
@@ -193,7 +202,7 @@ def test_supervision_inside_the_window_and_its_own_learning_rate(tmp_path):
     head = rows[0].split(",")
     row = dict(zip(head, rows[1].split(",")))
     assert float(row["lr"]) == pytest.approx(4e-3)
-    assert float(row["mask_lr"]) == pytest.approx(cfg.train.mask_lr)
+    assert float(row["mask_lr"]) == pytest.approx(5e-3)
     dec = res.model.tcn.eval()
     x = torch.from_numpy(_quadrature(n=1000, b=2))
     ends = cfg.streaming.supervision_ends(1000, 100)

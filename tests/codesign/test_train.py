@@ -164,6 +164,7 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
     ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=170)
     assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.count("run folder:") == 1, p.stdout  # rank 0 reports, once
     m = json.loads((out / "metrics.json").read_text())
     assert m["world_size"] == 2
     fps = m["ddp"]["rank_fingerprints"]
