@@ -159,3 +159,16 @@ def test_cached_views_padded_to_a_common_grid_give_the_same_signals(cfg, ds):
         assert torch.allclose(a[i], b, rtol=1e-9, atol=1e-12)
     sel = D.PreparedSet(both).views([1])
     assert torch.allclose(signals_from_prepared(sel, mask, opt)[0], a[1])
+
+
+def test_preparation_shows_its_bar_only_when_asked(cfg, ds, capsys):
+    """Several chunks of windows show a progress bar named by desc, unless progress=False
+    (what --no-progress passes down); the prepared views are the same either way."""
+    w = ds.windows["train"]
+    mask = Mask(FIXED_GABOR)
+    assert len(w) > 2
+    shown = D.prepare_windows(w, mask, cfg, chunk=2, desc="prepare-bar-test")
+    assert "prepare-bar-test" in capsys.readouterr().err
+    quiet = D.prepare_windows(w, mask, cfg, chunk=2, desc="prepare-bar-test", progress=False)
+    assert capsys.readouterr().err == ""
+    assert torch.equal(shown.all.profiles, quiet.all.profiles)
