@@ -258,6 +258,13 @@ def test_outputs_hold_the_table_the_verdict_and_the_figures(done):
         assert (
             f"| {r['key']} | {r['windows']} | {r['steps']} | {r['best_val']['rmse_m_s']:.4f}" in md
         )
+    # where the runs trained: each run folder's own record, counted
+    machines = {
+        json.loads((out / r["run"] / "metrics.json").read_text())["machine"] for r in res["runs"]
+    }
+    assert {r["computed_on"] for r in res["runs"]} == machines
+    assert len(machines) == 1  # one process trained them all here
+    assert f"Runs trained on: {machines.pop()} ({len(res['runs'])} runs). " in md
     for png in ("curve_steps.png", "curve_windows.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
