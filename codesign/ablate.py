@@ -910,15 +910,19 @@ def _seeds_text(res: dict) -> str:
     )
 
 
-def _computed_on_text(res: dict) -> str:
-    where = res.get("cells_computed_on")
-    if not where:
+def provenance_text(label: str, counts: dict[str, int] | None, noun: str) -> str:
+    """``"LABEL: A (2 NOUNs); B (1 NOUN). "`` from machine -> count, sorted; "" if none."""
+    if not counts:
         return ""
     return (
-        "Cells computed on: "
-        + "; ".join(f"{k} ({n} cell{'s' if n > 1 else ''})" for k, n in where.items())
+        f"{label}: "
+        + "; ".join(f"{k} ({n} {noun}{'s' if n > 1 else ''})" for k, n in sorted(counts.items()))
         + ". "
     )
+
+
+def _computed_on_text(res: dict) -> str:
+    return provenance_text("Cells computed on", res.get("cells_computed_on"), "cell")
 
 
 def _header(res: dict, title: str) -> list[str]:

@@ -55,6 +55,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,7 +66,16 @@ import torch
 from optics.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
 
 from . import data as D
-from .ablate import NOT_RECORDED, TEST_ERR, cell_dir, cell_hash, predict_run, read_cell, train_cell
+from .ablate import (
+    NOT_RECORDED,
+    TEST_ERR,
+    cell_dir,
+    cell_hash,
+    predict_run,
+    provenance_text,
+    read_cell,
+    train_cell,
+)
 from .config import Config, ConfigError, config_from_dict, recorded_source
 from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
 from .train import (
@@ -678,21 +688,6 @@ def _ci_text(ci: dict) -> str:
     return f"{ci['estimate']:.4f} [{ci['lo']:.4f}, {ci['hi']:.4f}]"
 
 
-def _trained_on_text(runs: list[dict]) -> str:
-    """Where the runs were trained (their metrics.json), with how many runs each."""
-    where: dict[str, int] = {}
-    for r in runs:
-        k = r.get("computed_on", NOT_RECORDED)
-        where[k] = where.get(k, 0) + 1
-    if not where:
-        return ""
-    return (
-        "Runs trained on: "
-        + "; ".join(f"{k} ({n} run{'s' if n > 1 else ''})" for k, n in sorted(where.items()))
-        + ". "
-    )
-
-
 def curves_markdown(res: dict) -> str:
     """``curves.md`` from ``curves.json``'s content."""
     b = res["windows_data"]
@@ -711,7 +706,7 @@ def curves_markdown(res: dict) -> str:
             else "each schedule's epochs, epochs x ceil(N / batch)."
         )
         + f" Machine: {res['machine']} (the process that wrote this). "
-        + _trained_on_text(res["runs"])
+        + provenance_text("Runs trained on", Counter(r["computed_on"] for r in res["runs"]), "run")
         + "Schedules: "
         + "; ".join(
             f"`{k}` {json.dumps(v) if v else '(the config)'}" for k, v in res["schedules"].items()
