@@ -32,7 +32,6 @@ from codesign.inference import load_run_decoder
 from codesign.train import load_trained_run
 from odometry.signal_proc import extract_windows
 from optics.simulator import apply_electronics
-from optics.textures import split_textures
 
 
 def recordings(run: Path, seconds: float, n: int, seed: int = 7):
@@ -41,8 +40,8 @@ def recordings(run: Path, seconds: float, n: int, seed: int = 7):
     cfg, model = load_trained_run(run)
     L = int(round(seconds * 1000))
     trajs, _ = D.load_trajectories(cfg)
-    tsplit = split_textures(D.load_textures(cfg), cfg.data.split, seed=cfg.seed)
-    tidx = D.split_indices(len(trajs), cfg.data.split, cfg.seed)
+    tsplit = D.texture_split(cfg, D.load_textures(cfg))
+    tidx = D.trajectory_split(cfg, len(trajs))
     if min(len(trajs[i]) for i in tidx["test"]) < L:
         raise SystemExit(f"--seconds {seconds}: longer than a test trajectory of {run}")
     w = D.make_windows(

@@ -123,6 +123,10 @@ class DataSection:
         tile_m: side of the mosaic tiles the split's textures are laid in, m.
         split: train/val/test fractions, by texture and by trajectory.
         n_trajectories: synthetic trajectories to generate (split by trajectory).
+        extra_test_trajectories: synthetic trajectories generated after those (the same seed
+            sequence, :func:`codesign.synth.synth_seeds`) that all go to the test split: more
+            held-out trajectories with train and val unchanged, window for window. 0: none
+            (and left out of :meth:`Config.identity`, so existing hashes stand). Synth only.
         n_train_windows, n_val_windows, n_test_windows: windows drawn per split.
         window_samples: samples per window at 1 kHz (1000: 1 s).
         target_span_s: the target is the mean forward speed over the window's last span.
@@ -143,6 +147,7 @@ class DataSection:
     tile_m: float = 0.25
     split: tuple[float, float, float] = (0.7, 0.1, 0.2)
     n_trajectories: int = 20
+    extra_test_trajectories: int = 0
     n_train_windows: int = 256
     n_val_windows: int = 64
     n_test_windows: int = 128
@@ -175,6 +180,15 @@ class DataSection:
             raise ConfigError(
                 f"[data] n_trajectories must be >= 3 to split, got {self.n_trajectories}"
             )
+        if self.extra_test_trajectories < 0:
+            raise ConfigError(
+                f"[data] extra_test_trajectories must be >= 0, got {self.extra_test_trajectories}"
+            )
+        if self.extra_test_trajectories and self.source != "synth":
+            raise ConfigError(
+                f"[data] extra_test_trajectories = {self.extra_test_trajectories} needs source "
+                f"'synth' (a {self.source!r} set splits the sequences it finds)"
+            )
         if not 16 <= self.window_samples <= 100000:
             raise ConfigError(
                 f"[data] window_samples must be in [16, 100000], got {self.window_samples}"
@@ -194,6 +208,10 @@ class DataSection:
                 raise ConfigError(f"[data] {name} must be positive, got {getattr(self, name)}")
         if self.builtin_seeds_per_family < 1:
             raise ConfigError("[data] builtin_seeds_per_family must be >= 1")
+
+    def inert_fields(self) -> tuple[str, ...]:
+        """Fields at the value that leaves the data as before they existed."""
+        return ("extra_test_trajectories",) if self.extra_test_trajectories == 0 else ()
 
     @property
     def target_span_samples(self) -> int:
@@ -336,6 +354,7 @@ class Config:
     def identity(self) -> str:
         """The resolved config as TOML without the settings that cannot change a result:
         ``[synth]``'s ground and attitude settings on flat, still ground (``inert_fields``),
+        ``[data] extra_test_trajectories`` at 0,
         the table of the decoder not trained (``[streaming]`` for a TCN, ``[tcn]`` and
         ``[train] precision`` for a streaming decoder), and the streaming decoder's training
         settings at the values that train it as before they existed
@@ -345,6 +364,8 @@ class Config:
         d = self.resolved().to_dict()
         for k in self.synth.inert_fields():
             d["synth"].pop(k, None)
+        for k in self.data.inert_fields():
+            d["data"].pop(k, None)
         d.pop("tcn" if self.decoder == "streaming" else "streaming", None)
         if self.decoder == "streaming":  # the precision is the TCN's
             d["train"].pop("precision", None)
@@ -374,6 +395,7 @@ class Config:
         data = dataclasses.replace(
             d,
             n_trajectories=sc(d.n_trajectories, 3),
+            extra_test_trajectories=sc(d.extra_test_trajectories, 0),
             n_train_windows=sc(d.n_train_windows, 4),
             n_val_windows=sc(d.n_val_windows, 4),
             n_test_windows=sc(d.n_test_windows, 4),

@@ -4,7 +4,8 @@ The pipeline (all seeded by the config's data seed, ``Config.data_seed``):
 
 1. **Trajectories**: synthetic differential-drive runs (:mod:`codesign.synth`) or
    TartanGround folders (:mod:`codesign.tartanground`), at 1 kHz, each with its true forward
-   speed ``v_fwd``. Split *by trajectory* into train/val/test (``[data] split``).
+   speed ``v_fwd``. Split *by trajectory* into train/val/test (``[data] split``); ``[data]
+   extra_test_trajectories`` more synthetic ones go to test only (:func:`trajectory_split`).
 2. **Textures**: built-in or a folder, split *by texture* (stratified by label,
    :func:`optics.textures.split_textures`). Every window of a split looks at a
    :class:`~optics.textures.TileMosaic` of that split's textures with its own seed: tiles of
@@ -53,6 +54,7 @@ from optics.terrain import HeightField
 from optics.textures import (
     Ground,
     Texture,
+    TextureSplit,
     TileMosaic,
     builtin_texture_set,
     resolve_texture,
@@ -80,12 +82,13 @@ def forward_speed(traj: Trajectory) -> np.ndarray:
 
 
 def load_trajectories(cfg: Config) -> tuple[list[Trajectory], list[str]]:
-    """The config's trajectories at 1 kHz and a name for each (recorded in the split)."""
+    """The config's trajectories at 1 kHz and a name for each (recorded in the split): for
+    ``synth``, the ``n_trajectories`` then the ``extra_test_trajectories``."""
     d = cfg.data
     if d.source == "synth":
         trajs = synth_set(
             cfg.synth_settings(),
-            d.n_trajectories,
+            d.n_trajectories + d.extra_test_trajectories,
             seed=cfg.data_seed,
             mount_offset_m=cfg.geometry.mount_offset_m,
         )
@@ -128,6 +131,24 @@ def split_indices(n: int, fractions, seed: int) -> dict[str, list[int]]:
         "val": sorted(int(i) for i in perm[n_train : n_train + n_val]),
         "test": sorted(int(i) for i in perm[n_train + n_val :]),
     }
+
+
+def trajectory_split(cfg: Config, n: int) -> dict[str, list[int]]:
+    """Indices into the ``n`` trajectories of :func:`load_trajectories` per split: the first
+    ``n - extra_test_trajectories`` split by ``[data] split`` (:func:`split_indices`, the
+    config's data seed), the extra ones after them all test. The one place a trajectory's
+    split is decided (training data and every held-out reader go through it)."""
+    extra = cfg.data.extra_test_trajectories
+    if n <= extra:
+        raise DataError(f"{n} trajectories, but {extra} of them are meant as extra test ones")
+    idx = split_indices(n - extra, cfg.data.split, cfg.data_seed)
+    idx["test"] = idx["test"] + list(range(n - extra, n))
+    return idx
+
+
+def texture_split(cfg: Config, textures: list[Texture]) -> TextureSplit:
+    """The config's split of ``textures`` by texture (``[data] split``, the data seed)."""
+    return split_textures(textures, cfg.data.split, seed=cfg.data_seed)
 
 
 def load_textures(cfg: Config) -> list[Texture]:
@@ -300,8 +321,8 @@ def build_dataset(
     trajs_, names = trajs if trajs is not None else load_trajectories(cfg)
     terrains = trajectory_terrains(cfg, len(trajs_))
     textures = textures if textures is not None else load_textures(cfg)
-    tsplit = split_textures(textures, d.split, seed=cfg.data_seed)
-    tidx = split_indices(len(trajs_), d.split, cfg.data_seed)
+    tsplit = texture_split(cfg, textures)
+    tidx = trajectory_split(cfg, len(trajs_))
     hr = d.height_range_frac if height_range is None else height_range
     thr = d.test_height_range_frac if test_height_range is None else test_height_range
     counts = {"train": d.n_train_windows, "val": d.n_val_windows, "test": d.n_test_windows}

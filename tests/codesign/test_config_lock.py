@@ -72,3 +72,19 @@ def test_every_shipped_config_uses_the_published_gain():
 
     for path in sorted(CONFIGS.glob("*.toml")):
         assert load_config(path).electronics.gain_v == PUBLISHED_GAIN_V, path.name
+
+
+def test_decoder_config_is_study_with_more_test_trajectories():
+    """Issue 16's comparison config trains on study's data with study's recipe (both
+    decoders'); only the held-out set is larger: 20 extra test trajectories, 1024 windows."""
+    import dataclasses
+
+    study, dec = load_config(CONFIGS / "study.toml"), load_config(CONFIGS / "decoder.toml")
+    assert dec.name == "decoder"
+    assert (dec.data.extra_test_trajectories, dec.data.n_test_windows) == (20, 1024)
+    same_data = dataclasses.replace(dec.data, extra_test_trajectories=0, n_test_windows=256)
+    assert same_data == study.data
+    for section in ("geometry", "mask", "optics", "electronics", "illumination", "synth"):
+        assert getattr(dec, section) == getattr(study, section), section
+    assert (dec.tcn, dec.train, dec.streaming) == (study.tcn, study.train, study.streaming)
+    assert (dec.seed, dec.scale, dec.device, dec.decoder) == (study.seed, 1.0, "cpu", "tcn")

@@ -172,3 +172,34 @@ def test_preparation_shows_its_bar_only_when_asked(cfg, ds, capsys):
     quiet = D.prepare_windows(w, mask, cfg, chunk=2, desc="prepare-bar-test", progress=False)
     assert capsys.readouterr().err == ""
     assert torch.equal(shown.all.profiles, quiet.all.profiles)
+
+
+def test_extra_test_trajectories_add_held_out_runs_and_leave_train_and_val_alone(cfg, ds):
+    from codesign.config import ConfigError, loads_config
+
+    extra = cfg.with_section("data", extra_test_trajectories=4)
+    more = D.build_dataset(extra)
+    n = cfg.resolved().data.n_trajectories
+    for s in ("train", "val"):  # window for window the same training data
+        assert torch.equal(more.windows[s].poses, ds.windows[s].poses)
+        assert more.split["trajectories"][s] == ds.split["trajectories"][s]
+    # the test split gains the 4 trajectories generated after the n (the same seed sequence)
+    old, new = ds.split["trajectories"]["test"], more.split["trajectories"]["test"]
+    assert new == old + [f"synth-{cfg.data_seed}-{i}" for i in range(n, n + 4)]
+    assert set(more.windows["test"].traj.tolist()) & set(range(n, n + 4))
+    trajs, _ = D.load_trajectories(extra)
+    base, _ = D.load_trajectories(cfg)
+    assert len(trajs) == n + 4
+    assert all(np.array_equal(a.poses, b.poses) for a, b in zip(trajs, base))
+    # at 0 the field is not part of a run's identity (existing content hashes stand)
+    assert "extra_test_trajectories" not in cfg.identity()
+    assert "extra_test_trajectories = 4" in extra.identity()
+    with pytest.raises(ConfigError, match=r"extra_test_trajectories must be >= 0, got -1"):
+        loads_config("[data]\nextra_test_trajectories = -1\n")
+    with pytest.raises(ConfigError, match=r"extra_test_trajectories = 2 needs source 'synth'"):
+        loads_config(
+            "[data]\nsource = 'tartanground'\ntartanground_root = '/x'\n"
+            "extra_test_trajectories = 2\n"
+        )
+    with pytest.raises(D.DataError, match="3 trajectories, but 3 of them"):
+        D.trajectory_split(loads_config("[data]\nextra_test_trajectories = 3\n"), 3)
