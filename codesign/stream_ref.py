@@ -33,8 +33,9 @@ class StreamConstants:
         input_scale: volts -> normalised input, 1/V.
         speed_scale: normalised output -> m/s.
         dc_alpha: DC tracker coefficient a = 1 - exp(-1 / (tau rate)), in (0, 1).
-        bank_alphas: (3 K,) coefficients of the bank's leaky sums (Re P, Im P, E; empty
-            without a bank).
+        bank_alphas: ((2 L + 1) K,) coefficients of the bank's leaky sums (per lag Re P,
+            Im P; then E; empty without a bank).
+        bank_lags: the bank's product lags l (z_t conj(z_{t-l})), samples, the first 1.
     """
 
     frontend: str
@@ -43,10 +44,16 @@ class StreamConstants:
     speed_scale: float
     dc_alpha: float
     bank_alphas: tuple[float, ...] = ()
+    bank_lags: tuple[int, ...] = (1,)
+
+    @property
+    def n_history(self) -> int:
+        """Past samples of z in the state (the largest lag)."""
+        return self.bank_lags[-1] if self.frontend == "quadrature_bank" else 1
 
     @property
     def state_size(self) -> int:
-        return 4 + len(self.bank_alphas) + self.hidden
+        return 2 + 2 * self.n_history + len(self.bank_alphas) + self.hidden
 
 
 def quantize_per_channel(w: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -86,23 +93,37 @@ def step(
     a = f32(c.dc_alpha)
     m = state[:, 0:2] + a * (x - state[:, 0:2])
     z = x - m
-    nb = len(c.bank_alphas)
-    bank = state[:, 4 : 4 + nb]
+    nh, nb = c.n_history, len(c.bank_alphas)
+    hist = state[:, 2 : 2 + 2 * nh]  # z_{t-1}, z_{t-2}, .. (a ring buffer in firmware)
+    bank = state[:, 2 + 2 * nh : 2 + 2 * nh + nb]
     if c.frontend == "quadrature_bank":
-        K = nb // 3
+        L = len(c.bank_lags)
+        K = nb // (2 * L + 1)
         cz, sz = z[:, 0], z[:, 1]
-        cp, sp = state[:, 2], state[:, 3]
-        prods = [cz * cp + sz * sp, sz * cp - cz * sp, cz * cz + sz * sz]  # p = z conj(z_prev)
+        prods = []
+        for lag in c.bank_lags:  # p_l = z_t conj(z_{t-l})
+            cp, sp = hist[:, 2 * lag - 2], hist[:, 2 * lag - 1]
+            prods += [cz * cp + sz * sp, sz * cp - cz * sp]
+        prods.append(cz * cz + sz * sz)
         target = np.stack([q for q in prods for _ in range(K)], axis=1)
         bank = bank + np.asarray(c.bank_alphas, f32) * (target - bank)
-        re, im, e = bank[:, :K], bank[:, K : 2 * K], bank[:, 2 * K :]
-        mag = np.sqrt(re * re + im * im + f32(PHASOR_EPS) ** 2)
-        coh = mag / (e + f32(PHASOR_EPS))
+        e = bank[:, 2 * K * L :]
         logp = f32(LOG_POWER_GAIN) * np.log(e + f32(POWER_EPS))
-        u = np.concatenate([z, re / mag, im / mag, coh, logp], axis=1)
+        parts = [z]
+        for j in range(L):
+            re, im = bank[:, 2 * K * j : 2 * K * j + K], bank[:, 2 * K * j + K : 2 * K * (j + 1)]
+            mag = np.sqrt(re * re + im * im + f32(PHASOR_EPS) ** 2)
+            coh = mag / (e + f32(PHASOR_EPS))
+            parts += [
+                re / mag,
+                im / mag,
+                coh,
+                logp if j == 0 else f32(LOG_POWER_GAIN) * np.log(coh),
+            ]
+        u = np.concatenate(parts, axis=1)
     elif c.frontend == "quadrature":
         cz, sz = z[:, 0], z[:, 1]
-        cp, sp = state[:, 2], state[:, 3]
+        cp, sp = hist[:, 0], hist[:, 1]
         p, pp = cz * cz + sz * sz, cp * cp + sp * sp
         norm = np.sqrt(p * pp + f32(PHASOR_EPS) ** 2)
         re = (cz * cp + sz * sp) / norm
@@ -112,7 +133,7 @@ def step(
     else:
         u = z
     v = (u - w["feature_shift"]) * w["feature_gain"]
-    h = state[:, 4 + nb :]
+    h = state[:, 2 + 2 * nh + nb :]
     H = c.hidden
     gi = v @ w["w_ih"].T + w["b_ih"]
     gh = h @ w["w_hh"].T + w["b_hh"]
@@ -124,7 +145,8 @@ def step(
     y = np.maximum(hv @ w["w1"].T + w["b1"], f32(0.0)) @ w["w2"].T + w["b2"]
     speed = y[:, 0] * f32(c.speed_scale)
     logvar = y[:, 1] + f32(2.0 * math.log(c.speed_scale))
-    return speed, logvar, np.concatenate([m, z, bank, h], axis=1).astype(f32)
+    hist = np.concatenate([z, hist[:, : 2 * (nh - 1)]], axis=1)
+    return speed, logvar, np.concatenate([m, hist, bank, h], axis=1).astype(f32)
 
 
 def run(w: dict, c: StreamConstants, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

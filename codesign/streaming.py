@@ -11,10 +11,15 @@ Update for sample t, x_t = input_scale (s_cos[t], s_sin[t]) (volts -> order one)
     front end "quadrature" (the per-sample phase step of optics.quadrature):
         q_t = z_t conj(z_{t-1}) / sqrt(|z_t|^2 |z_{t-1}|^2 + eps^2)   unit phasor of the phase
         u_t = [z_t, Re q_t, Im q_t, 0.1 log(|z_t|^2 + eps_p)]          step, plus log power
-    front end "quadrature_bank" (the analytical decoder's Kay sum, made causal at K horizons):
-        p_t = z_t conj(z_{t-1}),  e_t = |z_t|^2
-        P_k,t = P_k,t-1 + a_k (p_t - P_k,t-1),  E_k,t likewise (a_k from tau_k, K = 3)
-        u_t = [z_t, per k: Re P_k / |P_k|, Im P_k / |P_k|, |P_k| / E_k, 0.1 log E_k]
+    front end "quadrature_bank" (the analytical decoder's Kay sum, made causal at K horizons,
+    at the lags l of ``bank_lags``, l_1 = 1):
+        p_l,t = z_t conj(z_{t-l}),  e_t = |z_t|^2
+        P_lk,t = P_lk,t-1 + a_k (p_l,t - P_lk,t-1),  E_k,t likewise (a_k from tau_k, K = 3)
+        u_t = [z_t, per k: Re P_1k / |P_1k|, Im P_1k / |P_1k|, c_1k = |P_1k| / E_k, 0.1 log E_k,
+               per further lag l, per k: Re P_lk / |P_lk|, Im P_lk / |P_lk|, c_lk, 0.1 log c_lk]
+        (the coherence at lag l is the envelope's correlation over l samples: the texture
+        takes sigma_g / v to cross the mask's Gaussian envelope, so -log c_l grows as
+        (v l)^2 whatever the texture's carrier frequency, a second speed cue beside the phase)
     front end "raw": u_t = z_t
     v_t = (u_t - shift) * gain          per-feature standardisation, fixed at the start of
                                         training from the first training windows
@@ -22,7 +27,8 @@ Update for sample t, x_t = input_scale (s_cos[t], s_sin[t]) (volts -> order one)
     (y0, y1) = W2 relu(W1 [h_t, v_t] + b1) + b2                     (the features skip the GRU)
     speed = speed_scale y0 (m/s),  logvar = y1 + 2 log speed_scale (log (m/s)^2)
 
-State (B, S): [m (2), z_{t-1} (2), (bank: Re P (K), Im P (K), E (K)), h (hidden)], zeros
+State (B, S): [m (2), z_{t-1} .. z_{t-L} (2 L, L the largest lag), (bank: per lag Re P (K),
+Im P (K); then E (K)), h (hidden)], zeros
 at the start of a window or a stream. Training runs the same recurrence over a 1000-sample
 window (the DC tracker and the bank as exact blocked linear recurrences, the GRU through
 ``nn.GRU``) and takes the output at the window's last sample, which is what the TCN's
@@ -63,6 +69,10 @@ class StreamingSettings:
             ``quadrature`` (z, the per-sample unit phase-step phasor, log power; 5 inputs)
             or ``raw`` (the high-passed pair only; 2 inputs).
         bank_taus_s: time constants of the bank's leaky sums, s, each in [1e-3, 10].
+        bank_lags: lags l of the bank's products z_t conj(z_{t-l}), samples: ascending, the
+            first 1 (the phase step), each <= 256. Each further lag adds the direction,
+            coherence and log coherence at every time constant (4 K inputs) and keeps the
+            last l samples of z in the state. (1,): the phase step only.
         hidden: GRU units, 4..256. 64 gives ~16 K MAC and ~16 KiB int8 weights per update.
         head_hidden: units of the head's hidden layer, 2..256.
         highpass_tau_s: time constant of the DC tracker, s, in [0.01, 10] (cut-off
@@ -83,6 +93,7 @@ class StreamingSettings:
 
     frontend: str = "quadrature_bank"
     bank_taus_s: tuple[float, ...] = (0.01, 0.03, 0.1)
+    bank_lags: tuple[int, ...] = (1,)
     hidden: int = 64
     head_hidden: int = 32
     highpass_tau_s: float = 0.2
@@ -105,6 +116,19 @@ class StreamingSettings:
                 f"{self.bank_taus_s!r}"
             )
         object.__setattr__(self, "bank_taus_s", tuple(float(t) for t in self.bank_taus_s))
+        lags = tuple(self.bank_lags)
+        if (
+            not 1 <= len(lags) <= 8
+            or lags[0] != 1
+            or any(not isinstance(v, int) or isinstance(v, bool) for v in lags)
+            or any(b <= a for a, b in zip(lags, lags[1:]))
+            or lags[-1] > 256
+        ):
+            raise ValueError(
+                "streaming bank_lags must be 1..8 ascending integer lags starting at 1, each "
+                f"<= 256 samples, got {self.bank_lags!r}"
+            )
+        object.__setattr__(self, "bank_lags", lags)
         if not 4 <= self.hidden <= 256:
             raise ValueError(f"streaming hidden must be in [4, 256], got {self.hidden!r}")
         if not 2 <= self.head_hidden <= 256:
@@ -134,33 +158,45 @@ class StreamingSettings:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["bank_taus_s"] = list(self.bank_taus_s)
+        d["bank_lags"] = list(self.bank_lags)
         return d
 
     def inert_fields(self) -> tuple[str, ...]:
         """Training settings that leave the trained decoder as it was before they existed:
-        ``lr = 0`` and ``mask_lr = 0`` (they are ``[train]``'s, which the config holds) and
-        the supervision pair when only the last sample is supervised.
+        ``lr = 0`` and ``mask_lr = 0`` (they are ``[train]``'s, which the config holds),
+        the supervision pair when only the last sample is supervised, and ``bank_lags`` at
+        (1,) (the bank before lags existed).
         :meth:`codesign.config.Config.identity` leaves them out, so cells trained before
         them keep their content hashes."""
         out = tuple(k for k in ("lr", "mask_lr") if getattr(self, k) == 0)
         if self.supervise_every_s == 0:
             out += ("supervise_every_s", "supervise_from_s")
+        if self.bank_lags == (1,):
+            out += ("bank_lags",)
         return out
 
     @property
     def n_bank(self) -> int:
-        """Values of the bank state: Re P, Im P, E per time constant (0 without a bank)."""
-        return 3 * len(self.bank_taus_s) if self.frontend == "quadrature_bank" else 0
+        """Values of the bank state: Re P, Im P per lag and time constant, E per time
+        constant (0 without a bank)."""
+        if self.frontend != "quadrature_bank":
+            return 0
+        return (2 * len(self.bank_lags) + 1) * len(self.bank_taus_s)
+
+    @property
+    def n_history(self) -> int:
+        """Past samples of z the state keeps: the largest lag (1 without a bank)."""
+        return self.bank_lags[-1] if self.frontend == "quadrature_bank" else 1
 
     @property
     def n_features(self) -> int:
         if self.frontend == "quadrature_bank":
-            return 2 + 4 * len(self.bank_taus_s)
+            return 2 + 4 * len(self.bank_taus_s) * len(self.bank_lags)
         return 5 if self.frontend == "quadrature" else 2
 
     @property
     def state_size(self) -> int:
-        return 4 + self.n_bank + self.hidden
+        return 2 + 2 * self.n_history + self.n_bank + self.hidden
 
     def supervision_ends(self, window: int, span: int) -> tuple[int, ...]:
         """Samples of a ``window``-sample training window where the loss is taken, ascending
@@ -175,9 +211,10 @@ class StreamingSettings:
 
     @property
     def bank_alphas(self) -> tuple[float, ...]:
-        """(3 K,) coefficients of the bank state, in its order Re P, Im P, E."""
+        """((2 L + 1) K,) coefficients of the bank state, in its order (per lag Re P, Im P),
+        E."""
         a = tuple(1.0 - math.exp(-1.0 / (t * self.rate_hz)) for t in self.bank_taus_s)
-        return a * 3
+        return a * (2 * len(self.bank_lags) + 1)
 
     @property
     def dc_alpha(self) -> float:
@@ -198,23 +235,37 @@ def features(settings: StreamingSettings, z: torch.Tensor, z_prev: torch.Tensor)
     return torch.stack([c, s, re, im, logp], dim=-1)
 
 
-def bank_products(z: torch.Tensor, z_prev: torch.Tensor, n_taus: int) -> torch.Tensor:
-    """(..., 3 K) inputs of the bank's leaky sums: Re p, Im p (K copies each), e (K copies),
-    p = z conj(z_prev), e = |z|^2, from z and z_prev (..., 2)."""
+def bank_products(z: torch.Tensor, z_lagged, n_taus: int) -> torch.Tensor:
+    """((..., (2 L + 1) K) inputs of the bank's leaky sums: per lag l, Re p_l and Im p_l (K
+    copies each), then e (K copies); p_l = z conj(z_{t-l}), e = |z|^2, from z (..., 2) and
+    ``z_lagged``, one (..., 2) per lag (a single tensor: lag 1 only)."""
+    if isinstance(z_lagged, torch.Tensor):
+        z_lagged = (z_lagged,)
     c, s = z[..., 0], z[..., 1]
-    cp, sp = z_prev[..., 0], z_prev[..., 1]
-    v = (c * cp + s * sp, s * cp - c * sp, c * c + s * s)
+    v = []
+    for zl in z_lagged:
+        cp, sp = zl[..., 0], zl[..., 1]
+        v += [c * cp + s * sp, s * cp - c * sp]
+    v.append(c * c + s * s)
     return torch.stack([q for q in v for _ in range(n_taus)], dim=-1)
 
 
-def bank_features(z: torch.Tensor, bank: torch.Tensor, n_taus: int) -> torch.Tensor:
-    """GRU inputs (..., 2 + 4 K) from z (..., 2) and the bank state (..., 3 K)."""
+def bank_features(
+    z: torch.Tensor, bank: torch.Tensor, n_taus: int, n_lags: int = 1
+) -> torch.Tensor:
+    """GRU inputs (..., 2 + 4 K L) from z (..., 2) and the bank state (..., (2 L + 1) K):
+    lag 1's direction, coherence and log power, then each further lag's direction, coherence
+    and log coherence."""
     K = n_taus
-    re, im, e = bank[..., :K], bank[..., K : 2 * K], bank[..., 2 * K :]
-    mag = torch.sqrt(re * re + im * im + PHASOR_EPS**2)
-    coh = mag / (e + PHASOR_EPS)
+    e = bank[..., 2 * K * n_lags :]
     logp = LOG_POWER_GAIN * torch.log(e + POWER_EPS)
-    return torch.cat([z, re / mag, im / mag, coh, logp], dim=-1)
+    out = [z]
+    for j in range(n_lags):
+        re, im = bank[..., 2 * K * j : 2 * K * j + K], bank[..., 2 * K * j + K : 2 * K * (j + 1)]
+        mag = torch.sqrt(re * re + im * im + PHASOR_EPS**2)
+        coh = mag / (e + PHASOR_EPS)
+        out += [re / mag, im / mag, coh, logp if j == 0 else LOG_POWER_GAIN * torch.log(coh)]
+    return torch.cat(out, dim=-1)
 
 
 def dc_track(x: torch.Tensor, a, m0: torch.Tensor, block: int = 128) -> torch.Tensor:
@@ -286,6 +337,33 @@ class StreamingDecoder(nn.Module):
         logvar = y[..., 1] + 2.0 * torch.log(self.speed_scale)
         return speed, logvar
 
+    def _front_end(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The front end over a window: features u (B, T, F) of input-scaled signals x
+        (B, 2, T) from ``state`` (B, S), and the state's front part after the last sample
+        [m, z history, bank] (B, S - hidden)."""
+        s = self.settings
+        nh, nb = s.n_history, s.n_bank
+        m0 = state[:, :2]
+        hist0 = state[:, 2 : 2 + 2 * nh].reshape(-1, nh, 2)  # z_{-1}, z_{-2}, ..
+        b0 = state[:, 2 + 2 * nh : 2 + 2 * nh + nb]
+        z = x - dc_track(x, s.dc_alpha, m0)  # (B, 2, T)
+        z = z.transpose(1, 2)  # (B, T, 2)
+        T = z.shape[1]
+        ext = torch.cat([hist0.flip(1), z], dim=1)  # ext[:, nh + t] = z_t
+        if nb:
+            K = len(s.bank_taus_s)
+            lagged = [ext[:, nh - lag : nh - lag + T] for lag in s.bank_lags]
+            prods = bank_products(z, lagged, K).transpose(1, 2)  # (B, (2L+1)K, T)
+            bank = dc_track(prods, s.bank_alphas, b0).transpose(1, 2)  # (B, T, (2L+1)K)
+            u = bank_features(z, bank, K, len(s.bank_lags))
+            b_last = bank[:, -1]
+        else:
+            u = features(s, z, ext[:, nh - 1 : nh - 1 + T])
+            b_last = b0
+        hist = ext[:, -nh:].flip(1).reshape(-1, 2 * nh)  # z_{T-1}, z_{T-2}, ..
+        m_last = x[:, :, -1] - z[:, -1]  # m_T = x_T - z_T
+        return u, torch.cat([m_last, hist, b_last], dim=1)
+
     def run(
         self, x: torch.Tensor, state: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -293,30 +371,15 @@ class StreamingDecoder(nn.Module):
         the state after the last sample (B, S); from ``state`` (zeros when None)."""
         if x.ndim != 3 or x.shape[1] != 2:
             raise ValueError(f"streaming decoder input must be (B, 2, T), got {tuple(x.shape)}")
-        s = self.settings
         x = x.to(self.input_scale.dtype) * self.input_scale
         if state is None:
             state = self.initial_state(x.shape[0])
-        nb = s.n_bank
-        m0, zp0 = state[:, :2], state[:, 2:4]
-        b0, h0 = state[:, 4 : 4 + nb], state[:, 4 + nb :]
-        z = x - dc_track(x, s.dc_alpha, m0)  # (B, 2, T)
-        z = z.transpose(1, 2)  # (B, T, 2)
-        z_prev = torch.cat([zp0[:, None], z[:, :-1]], dim=1)
-        if nb:
-            K = len(s.bank_taus_s)
-            prods = bank_products(z, z_prev, K).transpose(1, 2)  # (B, 3K, T)
-            bank = dc_track(prods, s.bank_alphas, b0).transpose(1, 2)  # (B, T, 3K)
-            u = bank_features(z, bank, K)
-            b_last = bank[:, -1]
-        else:
-            u = features(s, z, z_prev)
-            b_last = b0
+        u, front = self._front_end(x, state)
+        h0 = state[:, front.shape[1] :]
         v = (u - self.feature_shift) * self.feature_gain
         hs, hn = self.gru(v, h0[None].contiguous())
         speed, logvar = self._outputs(hs, v)
-        m_last = x[:, :, -1] - z[:, -1]  # m_T = x_T - z_T
-        return speed, logvar, torch.cat([m_last, z[:, -1], b_last, hn[0]], dim=1)
+        return speed, logvar, torch.cat([front, hn[0]], dim=1)
 
     @torch.no_grad()
     def fit_feature_norm(self, x: torch.Tensor) -> None:
@@ -324,18 +387,8 @@ class StreamingDecoder(nn.Module):
         features over every sample get mean 0 and std 1 (std floored at 1e-3)."""
         self.feature_shift.zero_()
         self.feature_gain.fill_(1.0)
-        s = self.settings
         xs = x.to(self.input_scale.dtype) * self.input_scale
-        state = self.initial_state(x.shape[0])
-        z = (xs - dc_track(xs, s.dc_alpha, state[:, :2])).transpose(1, 2)
-        z_prev = torch.cat([torch.zeros_like(z[:, :1]), z[:, :-1]], dim=1)
-        if s.n_bank:
-            K = len(s.bank_taus_s)
-            prods = bank_products(z, z_prev, K).transpose(1, 2)
-            bank = dc_track(prods, s.bank_alphas, state[:, 4 : 4 + s.n_bank]).transpose(1, 2)
-            u = bank_features(z, bank, K)
-        else:
-            u = features(s, z, z_prev)
+        u, _ = self._front_end(xs, self.initial_state(x.shape[0]))
         u = u.reshape(-1, u.shape[-1]).double()
         self.feature_shift.copy_(u.mean(0))
         self.feature_gain.copy_(1.0 / u.std(0).clamp(min=1e-3))
@@ -356,18 +409,20 @@ class StreamingDecoder(nn.Module):
         s = self.settings
         a = s.dc_alpha
         x = x * self.input_scale
-        nb = s.n_bank
-        m_prev, z_prev = state[:, :2], state[:, 2:4]
-        bank, h = state[:, 4 : 4 + nb], state[:, 4 + nb :]
+        nh, nb = s.n_history, s.n_bank
+        m_prev = state[:, :2]
+        hist = state[:, 2 : 2 + 2 * nh]  # z_{t-1}, z_{t-2}, .. (2 values each)
+        bank, h = state[:, 2 + 2 * nh : 2 + 2 * nh + nb], state[:, 2 + 2 * nh + nb :]
         m = m_prev + a * (x - m_prev)
         z = x - m
         if nb:
             K = len(s.bank_taus_s)
             ab = torch.tensor(s.bank_alphas, dtype=x.dtype)
-            bank = bank + ab * (bank_products(z, z_prev, K) - bank)
-            u = bank_features(z, bank, K)
+            lagged = [hist[:, 2 * (lag - 1) : 2 * lag] for lag in s.bank_lags]
+            bank = bank + ab * (bank_products(z, lagged, K) - bank)
+            u = bank_features(z, bank, K, len(s.bank_lags))
         else:
-            u = features(s, z, z_prev)
+            u = features(s, z, hist[:, :2])
         v = (u - self.feature_shift) * self.feature_gain
         g = self.gru
         gi = F.linear(v, g.weight_ih_l0, g.bias_ih_l0)
@@ -378,7 +433,8 @@ class StreamingDecoder(nn.Module):
         n = torch.tanh(gi[:, 2 * H :] + r * gh[:, 2 * H :])
         h = (1.0 - zg) * n + zg * h
         speed, logvar = self._outputs(h, v)
-        return speed, logvar, torch.cat([m, z, bank, h], dim=1)
+        hist = torch.cat([z, hist[:, : 2 * (nh - 1)]], dim=1)
+        return speed, logvar, torch.cat([m, hist, bank, h], dim=1)
 
     def weights(self) -> dict:
         """The update's constants as float32 NumPy arrays (what firmware compiles in)."""
@@ -403,6 +459,7 @@ class StreamingDecoder(nn.Module):
             frontend=s.frontend,
             hidden=s.hidden,
             bank_alphas=s.bank_alphas if s.n_bank else (),
+            bank_lags=s.bank_lags if s.n_bank else (1,),
             input_scale=float(self.input_scale),
             speed_scale=float(self.speed_scale),
             dc_alpha=s.dc_alpha,
@@ -424,7 +481,8 @@ def describe(model: StreamingDecoder) -> str:
     s = model.settings
     return (
         f"streaming GRU decoder: {model.num_parameters():,} parameters, {s.frontend} front end "
-        f"({s.n_features} inputs), {s.hidden} GRU units, head {s.head_hidden}, DC tracker "
+        + (f"at lags {list(s.bank_lags)} " if s.n_bank and len(s.bank_lags) > 1 else "")
+        + f"({s.n_features} inputs), {s.hidden} GRU units, head {s.head_hidden}, DC tracker "
         f"tau {s.highpass_tau_s:g} s, state {s.state_size} values, one update per sample at "
         f"{s.rate_hz:g} Hz"
     )

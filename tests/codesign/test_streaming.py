@@ -47,7 +47,9 @@ def _quadrature(n=400, b=3, seed=0, offset=0.0):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     cfg = load_config("tiny").replace(decoder="streaming")
-    cfg = cfg.with_section("streaming", hidden=16, head_hidden=8)
+    # a second lag: the ONNX, NumPy and stream checks below cover the lagged bank and its
+    # z history in the state (lag 1 alone is the same code with one lag)
+    cfg = cfg.with_section("streaming", hidden=16, head_hidden=8, bank_lags=(1, 4))
     cfg = cfg.with_section("train", epochs=1)
     out = tmp_path_factory.mktemp("stream") / "run"
     train(cfg, out, progress=False)
@@ -103,6 +105,43 @@ def test_quadrature_bank_gives_the_phase_step_and_full_coherence():
     )
 
 
+def test_lagged_bank_gives_l_phase_steps_and_the_envelope_correlation():
+    """At lag l a tone's leaky sums point along e^(i w l), coherent; a tone whose amplitude
+    is a slowly turning envelope A_t (a texture crossing the mask) has coherence
+    sum A_t A_(t-l) / sum A_t^2 at lag l, below 1 and falling with l: its log is the
+    feature that carries the envelope's crossing time."""
+    s = StreamingSettings(bank_taus_s=(0.02, 10.0), bank_lags=(1, 5, 20))
+    w, T = 0.1, 3000
+    t = torch.arange(T, dtype=torch.float64)
+    env = 1.0 + 0.8 * torch.sin(2 * math.pi * t / 200.0)
+    for amp, coherent in ((torch.full_like(t, 2.0), True), (env, False)):
+        z = torch.stack([amp * torch.cos(w * t), amp * torch.sin(w * t)], dim=-1)[None]
+        lagged = [
+            torch.cat([torch.zeros(1, lag, 2, dtype=z.dtype), z[:, :-lag]], 1) for lag in (1, 5, 20)
+        ]
+        prods = bank_products(z, lagged, 2).transpose(1, 2)
+        bank = dc_track(prods, s.bank_alphas, torch.zeros(1, 14, dtype=z.dtype)).transpose(1, 2)
+        u = bank_features(z, bank, 2, 3)[0, -1]  # [z, lag 1 (4 x 2), lag 5 (4 x 2), lag 20 (4 x 2)]
+        assert u.shape == (2 + 4 * 2 * 3,)
+        for j, lag in enumerate((1, 5, 20)):
+            o = 2 + 8 * j
+            assert torch.allclose(u[o : o + 2], torch.full((2,), math.cos(w * lag), dtype=z.dtype))
+            assert torch.allclose(
+                u[o + 2 : o + 4], torch.full((2,), math.sin(w * lag), dtype=z.dtype)
+            )
+        # tau 10 s: nearly the plain sums over the whole tone (weights within 30 %)
+        coh = [u[2 + 8 * j + 5].item() for j in range(3)]
+        if coherent:
+            assert coh == pytest.approx([1.0, 1.0, 1.0], abs=1e-2)
+            assert u[2 + 8 * 2 + 7].item() == pytest.approx(0.0, abs=2e-3)  # 0.1 log c
+        else:
+            a = env.numpy()
+            ref = [float((a[lag:] * a[:-lag]).sum() / (a**2).sum()) for lag in (1, 5, 20)]
+            assert coh == pytest.approx(ref, abs=1e-2)
+            assert coh[0] > coh[1] > coh[2] and coh[2] < 0.97
+            assert u[2 + 8 * 2 + 7].item() == pytest.approx(0.1 * math.log(coh[2]), abs=1e-6)
+
+
 def test_quadrature_front_end_gives_the_phase_step():
     s = StreamingSettings(frontend="quadrature")
     w = 0.2
@@ -114,11 +153,21 @@ def test_quadrature_front_end_gives_the_phase_step():
     assert torch.allclose(u[:, 4], torch.full((49,), 0.1 * math.log(9 + 1e-6), dtype=torch.float64))
 
 
-@pytest.mark.parametrize("frontend", ["quadrature_bank", "quadrature", "raw"])
-def test_step_by_step_is_the_window_run(frontend):
+@pytest.mark.parametrize(
+    "frontend,lags",
+    [
+        ("quadrature_bank", (1,)),
+        ("quadrature_bank", (1, 3, 16)),
+        ("quadrature", (1,)),
+        ("raw", (1,)),
+    ],
+)
+def test_step_by_step_is_the_window_run(frontend, lags):
     torch.manual_seed(0)
     dec = StreamingDecoder(
-        StreamingSettings(frontend=frontend, hidden=24), input_scale=40.0, speed_scale=0.4
+        StreamingSettings(frontend=frontend, hidden=24, bank_lags=lags),
+        input_scale=40.0,
+        speed_scale=0.4,
     ).eval()
     x = torch.from_numpy(_quadrature(n=500, offset=0.01))
     with torch.no_grad():
