@@ -15,6 +15,14 @@ the local carrier frequency that the texture under the mask imposes. Last, the e
 phase-rate estimator with one best gain (the median phase advance per m/s over the steady
 windows) would make from the window's last 0.1 s and from the whole window: what averaging
 over the window is worth at constant speed.
+
+Then a second cue: the envelope's correlation. The texture takes sigma_g / v to cross the
+mask's Gaussian envelope, so the coherence of z over a lag of l samples,
+c_l = |sum z_t conj z_(t-l)| / sum |z_t|^2, falls as v grows whatever the texture's carrier
+frequency. For the steady windows it prints the median relative error of log |v| fitted
+(least squares, half the windows; scored on the other half, 50 random halvings) from the
+log phase rate alone, from log(-log c_l) alone, and from both: the information a decoder
+can combine at constant speed (``[streaming] bank_lags`` gives the streaming decoder c_l).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from codesign.train import heldout_windows, load_trained_run
 STEADY_M_S = 0.02  # the window's speed range below which it counts as steady
 MOVING_M_S = 0.05
 BLOCK = 100  # samples: the target's span
+LAGS = (8, 16, 32)
 
 
 def block_phase_advance(x: np.ndarray, block: int = BLOCK) -> np.ndarray:
@@ -83,6 +92,47 @@ def report(run: Path) -> None:
                 f"  phase-rate estimate at one best gain from the {label}: median "
                 f"|error| / |v| {np.median(dev):.3f}"
             )
+        cues = envelope_cues(x[steady])
+        speed_abs = np.abs(target[steady])
+        for label, cols in (
+            [("log phase rate", ["phase"])]
+            + [(f"log(-log c_{lag})", [f"c{lag}"]) for lag in LAGS]
+            + [("phase rate and all c_l", ["phase"] + [f"c{lag}" for lag in LAGS])]
+        ):
+            f = np.stack([cues[c] for c in cols], axis=1)
+            print(f"  from {label}: median |error| / |v| {cross_validated(f, speed_abs):.3f}")
+
+
+def envelope_cues(x: np.ndarray) -> dict[str, np.ndarray]:
+    """Per window of (B, 2, T) pairs: log |whole-window phase step| ("phase") and
+    log(-log c_l) at each of LAGS ("c8", ..)."""
+    z = x[:, 0] + 1j * x[:, 1]
+    z = z - z.mean(1, keepdims=True)
+    e = (np.abs(z) ** 2).sum(1)
+
+    def lagged(lag):
+        return (z[:, lag:] * np.conj(z[:, :-lag])).sum(1)
+
+    out = {"phase": np.log(np.abs(np.angle(lagged(1))) + 1e-9)}
+    for lag in LAGS:
+        c = np.clip(np.abs(lagged(lag)) / e, 1e-6, 1 - 1e-6)
+        out[f"c{lag}"] = np.log(-np.log(c))
+    return out
+
+
+def cross_validated(f: np.ndarray, speed: np.ndarray, reps: int = 50, seed: int = 0) -> float:
+    """Median |v_hat / v - 1| of log v ~ f w + b fitted on half the windows, scored on the
+    other half, averaged over ``reps`` random halvings."""
+    rng = np.random.default_rng(seed)
+    a = np.c_[f, np.ones(len(f))]
+    y = np.log(speed)
+    out = []
+    for _ in range(reps):
+        p = rng.permutation(len(y))
+        i, j = p[: len(p) // 2], p[len(p) // 2 :]
+        w, *_ = np.linalg.lstsq(a[i], y[i], rcond=None)
+        out.append(np.median(np.abs(np.exp(a[j] @ w - y[j]) - 1.0)))
+    return float(np.mean(out))
 
 
 def main(argv=None) -> int:
