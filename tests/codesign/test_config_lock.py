@@ -76,7 +76,8 @@ def test_every_shipped_config_uses_the_published_gain():
 
 def test_decoder_config_is_study_with_more_test_trajectories():
     """Issue 16's comparison config trains on study's data with study's recipe (both
-    decoders'); only the held-out set is larger: 20 extra test trajectories, 1024 windows."""
+    decoders'); the held-out set is larger (20 extra test trajectories, 1024 windows) and
+    the streaming decoder's bank also has lags 8 and 32 (docs/decoder.md)."""
     import dataclasses
 
     study, dec = load_config(CONFIGS / "study.toml"), load_config(CONFIGS / "decoder.toml")
@@ -86,5 +87,6 @@ def test_decoder_config_is_study_with_more_test_trajectories():
     assert same_data == study.data
     for section in ("geometry", "mask", "optics", "electronics", "illumination", "synth"):
         assert getattr(dec, section) == getattr(study, section), section
-    assert (dec.tcn, dec.train, dec.streaming) == (study.tcn, study.train, study.streaming)
+    assert (dec.tcn, dec.train) == (study.tcn, study.train)
+    assert dec.streaming == dataclasses.replace(study.streaming, bank_lags=(1, 8, 32))
     assert (dec.seed, dec.scale, dec.device, dec.decoder) == (study.seed, 1.0, "cpu", "tcn")
