@@ -31,6 +31,7 @@ from codesign import data as D
 from codesign.inference import load_run_decoder
 from codesign.train import load_trained_run
 from odometry.signal_proc import extract_windows
+from optics.io import derive_seed
 from optics.simulator import apply_electronics
 
 
@@ -53,7 +54,8 @@ def recordings(run: Path, seconds: float, n: int, seed: int = 7):
         span=100,
         height_range=cfg.data.test_height_range_frac,
         tile_m=cfg.data.tile_m,
-        seed=D._seed_of(cfg.seed, "stream-check", seed),
+        seed=derive_seed(cfg.data_seed, "stream-check", seed),
+        terrains=D.trajectory_terrains(cfg, len(trajs)),
     )
     prep = D.prepare_windows(w, model.mask, cfg, desc="prepare recordings")
     with torch.no_grad():
