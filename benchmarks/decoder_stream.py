@@ -36,8 +36,8 @@ from optics.simulator import apply_electronics
 
 
 def recordings(run: Path, seconds: float, n: int, seed: int = 7):
-    """(n, 2, N) raw differential volts through the run's masks and (n, N) true forward
-    speed of held-out recordings."""
+    """(n, 2, N) raw differential volts through the run's masks, (n, N) true forward speed
+    of held-out recordings, and (n,) the index of each one's (test split) trajectory."""
     cfg, model = load_trained_run(run)
     L = int(round(seconds * 1000))
     trajs, _ = D.load_trajectories(cfg)
@@ -63,7 +63,7 @@ def recordings(run: Path, seconds: float, n: int, seed: int = 7):
         v = apply_electronics(opt, cfg.electronics, torch.Generator().manual_seed(seed))
     x = torch.stack([v[..., 0] - v[..., 1], v[..., 2] - v[..., 3]], dim=1).double().numpy()
     speed = np.stack([D.forward_speed(trajs[t])[s : s + L] for t, s in zip(w.traj, w.start)])
-    return x, speed
+    return x, speed, np.asarray(w.traj)
 
 
 def main(argv=None) -> int:
@@ -76,14 +76,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     dec = load_run_decoder(args.run)
-    x, v = recordings(args.run, args.seconds, args.recordings)
+    x, v, _ = recordings(args.run, args.seconds, args.recordings)
     N = x.shape[2]
     ends = np.arange(999, N, args.stride)
     target = np.stack([np.convolve(vi, np.ones(100) / 100, mode="full")[:N] for vi in v])
     err = {"stream": [], "windows": [], "tcn windows": []}
     tcn = load_run_decoder(args.tcn_run) if args.tcn_run else None
     if tcn is not None:
-        x_tcn, _ = recordings(args.tcn_run, args.seconds, args.recordings)
+        x_tcn, _, _ = recordings(args.tcn_run, args.seconds, args.recordings)
     t_stream = t_win = 0.0
     for i in range(x.shape[0]):
         t0 = time.perf_counter()

@@ -392,3 +392,30 @@ def test_export_decoder_cli_refuses_bad_input_without_traceback(run, tmp_path, c
     assert mvio(["export-decoder", "--run", str(run), "--out", str(tmp_path / "d.txt")]) == 2
     assert "must name a .onnx file" in capsys.readouterr().err
     assert not (tmp_path / "d.txt").exists()
+
+
+def test_stream_benchmark_records_only_held_out_trajectories(run):
+    """benchmarks/decoder_stream.py's recordings come from the run's test split (the split
+    of codesign.data.trajectory_split, not one of its own) at the requested length, with
+    each one's true speed from its trajectory."""
+    import importlib.util
+    from pathlib import Path
+
+    from codesign import data as D
+    from codesign.train import load_trained_run
+
+    path = Path(__file__).parents[2] / "benchmarks" / "decoder_stream.py"
+    spec = importlib.util.spec_from_file_location("decoder_stream_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    x, speed, traj = bench.recordings(run, 1.5, 3)
+    cfg, _ = load_trained_run(run)
+    trajs, _ = D.load_trajectories(cfg)
+    test = D.trajectory_split(cfg, len(trajs))["test"]
+    assert x.shape == (3, 2, 1500) and speed.shape == (3, 1500)
+    assert set(traj.tolist()) <= set(test)
+    for v, t in zip(speed, traj):  # each row is a contiguous slice of its trajectory's speed
+        full = D.forward_speed(trajs[int(t)])
+        starts = [s for s in range(len(full) - 1499) if np.array_equal(full[s : s + 1500], v)]
+        assert starts
+    assert np.abs(x).max() > 0
