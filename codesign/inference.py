@@ -55,6 +55,11 @@ class RunDecoder:
     def device(self) -> torch.device:
         return self.tcn.input_scale.device
 
+    @property
+    def label(self) -> str:
+        """What to call this decoder in captions: ``TCN`` or ``streaming decoder``."""
+        return "streaming decoder" if self.kind == "streaming" else "TCN"
+
     def predict(self, windows, batch_size: int = 256) -> tuple[np.ndarray, np.ndarray]:
         w = np.asarray(windows, dtype=np.float32)
         if w.ndim == 2:

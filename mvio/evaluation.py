@@ -81,6 +81,8 @@ class ResolvedRun:
         masks_sha256: :func:`codesign.run.mask_params_sha256` of ``masks``.
         test_textures: the run's held-out textures (from its config); None: the built-in
             set's test split.
+        decoder_label: what captions call the decoder (``TCN``, ``streaming decoder``,
+            ``analytical decoder``).
     """
 
     decoder: SpeedDecoder
@@ -90,6 +92,7 @@ class ResolvedRun:
     masks: object  # optics.masks.MaskParams
     decoder_sha256: str
     masks_sha256: str
+    decoder_label: str
     test_textures: tuple | None = None
 
 
@@ -113,6 +116,7 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
             masks=FIXED_GABOR,
             decoder_sha256=hashlib.sha256(repr(dec).encode()).hexdigest(),
             masks_sha256=mask_params_sha256(FIXED_GABOR),
+            decoder_label="analytical decoder",
         )
     try:
         tr = load_run(run, device=device)
@@ -128,22 +132,22 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
         decoder_sha256=tr.checkpoint_sha256,
         masks_sha256=tr.masks_sha256,
         test_textures=_run_test_textures(tr.config),
+        decoder_label=tr.decoder.label,
     )
 
 
 def _run_test_textures(cfg) -> tuple:
     """The test split of the textures the run was trained with (its resolved config)."""
-    from codesign.data import load_textures
-    from optics.textures import split_textures
+    from codesign.data import load_textures, texture_split
 
     cfg = cfg.resolved()
-    return tuple(split_textures(load_textures(cfg), cfg.data.split, seed=cfg.data_seed).test)
+    return tuple(texture_split(cfg, load_textures(cfg)).test)
 
 
 def masks_line(run: ResolvedRun) -> str:
     """One line naming the simulated sensor: decoder and masks (for tables and reports)."""
     m = run.masks
-    dec = "analytical decoder" if run.name == "analytical" else f"TCN of `{run.name}`"
+    dec = run.decoder_label if run.name == "analytical" else f"{run.decoder_label} of `{run.name}`"
     return (
         f"Sensor: {dec}; masks simulated: {m.kind}, xi0 = {m.xi0:.4f} cycles per mask width, "
         f"sigma = {m.sigma:.4f}, alpha = {m.alpha:.4f} (decoder sha256 "

@@ -11,7 +11,7 @@ from mask_fab.export import Design, TrainedDesign
 
 
 def trained_design(run_dir: str | Path) -> TrainedDesign:
-    """The run's masks and geometry, and its TCN as the Monte Carlo speed decoder.
+    """The run's masks and geometry, and its decoder as the Monte Carlo speed decoder.
 
     Raises:
         codesign.run.RunLoadError: the folder is not a loadable run (names the file).
@@ -20,6 +20,8 @@ def trained_design(run_dir: str | Path) -> TrainedDesign:
     return TrainedDesign(
         design=Design(r.masks, r.geometry, str(r.run_dir / MASK_FILE)),
         decoder=fab_speed_decoder(r.decoder),
-        decoder_name=f"TCN of {r.name} (checkpoint sha256 {r.checkpoint_sha256[:12]})",
+        decoder_name=(
+            f"{r.decoder.label} of {r.name} (checkpoint sha256 {r.checkpoint_sha256[:12]})"
+        ),
         window_samples=int(r.decoder.window_samples),
     )

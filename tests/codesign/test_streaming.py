@@ -419,3 +419,14 @@ def test_stream_benchmark_records_only_held_out_trajectories(run):
         starts = [s for s in range(len(full) - 1499) if np.array_equal(full[s : s + 1500], v)]
         assert starts
     assert np.abs(x).max() > 0
+
+
+def test_reports_name_a_streaming_run_as_such(run):
+    """Table captions and mask reports say which decoder a run has (not "TCN" for all)."""
+    from mvio.evaluation import masks_line, resolve_run
+    from mvio.runs import trained_design
+
+    assert load_run_decoder(run).label == "streaming decoder"
+    assert masks_line(resolve_run(run)).startswith(f"Sensor: streaming decoder of `{run}`")
+    assert trained_design(run).decoder_name.startswith(f"streaming decoder of {run} ")
+    assert masks_line(resolve_run("analytical")).startswith("Sensor: analytical decoder;")
