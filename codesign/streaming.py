@@ -236,11 +236,9 @@ def features(settings: StreamingSettings, z: torch.Tensor, z_prev: torch.Tensor)
 
 
 def bank_products(z: torch.Tensor, z_lagged, n_taus: int) -> torch.Tensor:
-    """((..., (2 L + 1) K) inputs of the bank's leaky sums: per lag l, Re p_l and Im p_l (K
+    """(..., (2 L + 1) K) inputs of the bank's leaky sums: per lag l, Re p_l and Im p_l (K
     copies each), then e (K copies); p_l = z conj(z_{t-l}), e = |z|^2, from z (..., 2) and
-    ``z_lagged``, one (..., 2) per lag (a single tensor: lag 1 only)."""
-    if isinstance(z_lagged, torch.Tensor):
-        z_lagged = (z_lagged,)
+    ``z_lagged``, a sequence of one (..., 2) tensor per lag."""
     c, s = z[..., 0], z[..., 1]
     v = []
     for zl in z_lagged:

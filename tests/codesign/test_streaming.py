@@ -94,7 +94,7 @@ def test_quadrature_bank_gives_the_phase_step_and_full_coherence():
     t = torch.arange(T, dtype=torch.float64)
     z = torch.stack([A * torch.cos(w * t), A * torch.sin(w * t)], dim=-1)[None]
     z_prev = torch.cat([torch.zeros(1, 1, 2, dtype=torch.float64), z[:, :-1]], dim=1)
-    prods = bank_products(z, z_prev, 2).transpose(1, 2)
+    prods = bank_products(z, [z_prev], 2).transpose(1, 2)
     bank = dc_track(prods, s.bank_alphas, torch.zeros(1, 6, dtype=torch.float64)).transpose(1, 2)
     u = bank_features(z, bank, 2)[0]  # [z (2), cos (2), sin (2), coherence (2), log E (2)]
     assert torch.allclose(u[1:, 2:4], torch.full((T - 1, 2), math.cos(w), dtype=torch.float64))
