@@ -202,7 +202,7 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
 def fab_speed_decoder(decoder: RunDecoder) -> Callable[[np.ndarray, np.ndarray, float], np.ndarray]:
     """The run's TCN as a :mod:`mask_fab.montecarlo` decoder: ``(s_cos, s_sin, fs_hz) ->
     speed`` with (B, T) differential volts, T the run's window and fs its 1 kHz rate."""
-    rate_hz = 1000.0  # the decoder rate of every run (DESIGN.md)
+    rate_hz = 1000.0  # the decoder rate of every run (docs/conventions.md)
 
     def decode(s_cos, s_sin, fs_hz):
         if not math.isclose(float(fs_hz), rate_hz):

@@ -18,7 +18,7 @@ of D Omega, and the signal is a 1-D correlation along x, evaluated here on a fin
   ``G * integral of I_b(x) T(x, y) D Omega / dA dx dy`` over the mask square, with ``G`` the
   simulator's default gain (V per unit optical signal), ``I_b`` the texture blurred by the
   photodiode area (a box of width ``geometry.blur_width_mask_m(h)`` in the mask plane,
-  DESIGN.md), ``D Omega / dA = f^(n+1) / r^(n+3)`` (``detector_weight`` per unit area);
+  docs/conventions.md), ``D Omega / dA = f^(n+1) / r^(n+3)`` (``detector_weight`` per unit area);
 * the printed transmittance is exactly what the artwork makes on the process
   (``BandArt.t_print``, averaged onto a fine grid).
 

@@ -217,7 +217,7 @@ def extract_windows(
 ) -> np.ndarray:
     """(B, 2, window) float32 windows of (s_cos, s_sin) ending at ``end_idx`` (inclusive).
 
-    Each window is made zero-mean per channel (DESIGN.md: the decoder's input convention).
+    Each window is made zero-mean per channel (docs/conventions.md: the decoder's input).
     """
     x = np.stack([np.asarray(s_cos, np.float64), np.asarray(s_sin, np.float64)], axis=0)
     end_idx = np.asarray(end_idx, dtype=np.int64)

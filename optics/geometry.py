@@ -1,6 +1,6 @@
 """Sensor geometry: the 2x2 photodiode array, its film masks and their projection to the ground.
 
-Frames and conventions (see docs/conventions.md and ../shared/DESIGN.md):
+Frames and conventions (see docs/conventions.md):
 
 * sensor frame: origin at the centre of the photodiode array, x forward (direction of
   motion, across the mask stripes), y left, z up; the sensor looks down (-z);
@@ -52,7 +52,7 @@ class SensorGeometry:
         mount_offset_m: position of the sensor centre ahead (+) or behind (-) the robot's
             rotation centre along the robot's longitudinal axis, m (any finite value).
         gate_to_shared: mask outside the ground region that all four detectors share at
-            h_nom is set to the minimum transmittance (DESIGN.md; on by default).
+            h_nom is set to the minimum transmittance (docs/conventions.md; on by default).
     """
 
     pitch_m: float = 0.019
@@ -163,7 +163,7 @@ class SensorGeometry:
         """(4, 2) ground points of the four pattern centres at height h (sensor frame).
 
         At h_nom they all coincide at (0, 0); elsewhere they separate by the parallax
-        p_k (h_nom - h) / (f + h_nom) (DESIGN.md, "Height dependency").
+        p_k (h_nom - h) / (f + h_nom) (arXiv 2605.19990, "Height Dependency").
         """
         self.check_height(h_m)
         f = self.mask_distance_m

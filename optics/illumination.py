@@ -1,7 +1,7 @@
 """Ground illumination: ambient daylight shaded by the housing, and the LED's field.
 
 This is the one model of the light on the ground that every package uses (the simulator's
-two paths, ``scenes.calibrate``'s weight maps). Conventions (sensor frame, DESIGN.md: x
+two paths, ``scenes.calibrate``'s weight maps). Conventions (sensor frame, docs/conventions.md: x
 forward, y left, z up, ground at z = -(h + f) below the photodiode plane, mask plane h above
 the ground): the LED's axis is :func:`led_axis` of its tilt and azimuth, the azimuth
 counter-clockwise from +x of the direction the axis *leans towards* (its emission lobe's

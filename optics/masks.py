@@ -1,4 +1,4 @@
-"""Film masks: the Gabor family of DESIGN.md, its ablation variants, and freeform pixels.
+"""Film masks: the Gabor family of docs/conventions.md, its ablation variants, and freeform pixels.
 
 Pattern coordinate inside mask k (x measured in the mask plane from the mask-square centre):
 
@@ -42,7 +42,7 @@ XI0_BOUNDS = (0.5, 16.0)  # cycles per mask width
 SIGMA_BOUNDS = (0.15, 8.0)  # units of u (u spans [-pi, pi])
 ALPHA_BOUNDS = (0.02, 1.0)  # |G| <= alpha <= 1 keeps M in [0, 1] without clipping
 
-# Inkjet on transparency, as the authors measured (DESIGN.md).
+# Inkjet on transparency, as the authors measured (docs/conventions.md).
 INKJET_T_MIN = 0.00988
 INKJET_T_MAX = 0.672
 

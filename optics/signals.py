@@ -1,7 +1,7 @@
 """A signals file from a trajectory and a texture: the library side of ``mvio simulate``.
 
 The NPZ holds ``t`` (N,) s, ``detectors`` (N, 4) V in the order of ``DETECTOR_NAMES``,
-``s_cos``, ``s_sin`` (V) and ``detector_names`` (DESIGN.md's signals format).
+``s_cos``, ``s_sin`` (V) and ``detector_names`` (the signals format of docs/conventions.md).
 """
 
 from __future__ import annotations

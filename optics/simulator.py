@@ -1,6 +1,6 @@
 r"""The analytic, differentiable simulator of the four detector signals.
 
-For detector k at time t (DESIGN.md, the paper's Sec. IV-A):
+For detector k at time t (docs/conventions.md; arXiv 2605.19990, Sec. IV-A):
 
 .. math::
 
@@ -129,7 +129,7 @@ class SimulationResult:
     s_sin: torch.Tensor
 
     def numpy(self, index: int = 0) -> dict[str, np.ndarray]:
-        """One window as the signals-NPZ dict of DESIGN.md."""
+        """One window as the signals-NPZ dict of docs/conventions.md."""
         return {
             "t": self.t_s[index].detach().cpu().numpy().astype(np.float64),
             "detectors": self.detectors_v[index].detach().cpu().numpy().astype(np.float64),

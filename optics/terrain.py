@@ -1,6 +1,6 @@
 """The ground's shape and the chassis attitude: height fields, rotations, ray casting.
 
-Conventions (DESIGN.md's frames, and ``scenes.scene.world_from_sensor``, the rendered rig):
+Conventions (docs/conventions.md's frames, and ``scenes.scene.world_from_sensor``, the rig):
 
 * World frame: z up; the ground is the surface z = H(x, y) (the planar model: H = 0). The
   pose's h is the height of the mask plane's centre above the datum z = 0, *not* above the

@@ -1,6 +1,6 @@
 """Robot trajectories: poses (t, x, y, yaw, h) in the world frame, read and written.
 
-Files (DESIGN.md): CSV with header ``t,x,y,yaw,h`` (more columns allowed and kept), or NPZ
+Files (docs/conventions.md): CSV with header ``t,x,y,yaw,h`` (more columns allowed and kept), or NPZ
 with the same keys. Units: s, m, m, rad (counter-clockwise from +x), m (mask plane above the
 ground). Time must be strictly increasing and every value finite.
 """

@@ -22,7 +22,7 @@ def signals_dict(
     volts_per_w_m2: float = DEFAULT_VOLTS_PER_W_M2,
     **extra,
 ) -> dict:
-    """The signals format of DESIGN.md plus ``irradiance`` / ``irradiance_stderr`` (W/m^2).
+    """docs/conventions.md's signals format plus ``irradiance`` / ``irradiance_stderr`` (W/m^2).
 
     ``detectors`` (N, 4) = volts_per_w_m2 * irradiance (noise-free, unclipped); ``s_cos``,
     ``s_sin`` are the differential pairs in volts.

@@ -11,7 +11,7 @@ from optics.masks import FIXED_GABOR, Mask, MaskParams, MaskParamsError
 def gabor_reference(
     x_local, k, g: SensorGeometry, xi0=6.0, sigma=1.0, alpha=1.0, t_min=0.00988, t_max=0.672
 ):
-    """Independent transcription of DESIGN.md's mask definition along x (inside the gate band)."""
+    """Independent transcription of docs/conventions.md's mask definition along x (in the gate)."""
     off = g.pattern_offset_m[k, 0]
     u = 2 * math.pi * (x_local - off) / g.mask_side_m
     env = alpha * np.exp(-(u**2) / (2 * sigma**2))
