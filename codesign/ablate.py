@@ -51,7 +51,10 @@ afterwards exactly as ``jobs=1`` does; the cells are the same files either way.
 
 Outputs: ``DIR/ablation.md``, ``DIR/height.md`` (the paper's layout, RMSE and MAE in m/s,
 with the config, scale, seeds and machine), ``DIR/results.json`` (every per-seed value and
-per-window test error of Table I: the tables can be rebuilt from it), ``DIR/config.toml``.
+per-window test error of Table I: the tables can be rebuilt from it; ``config_hash`` of the
+resolved config and ``finished_utc`` once every table is assembled), ``DIR/config.toml``.
+:mod:`codesign.published` turns a finished study into the files committed under
+``docs/results/``.
 """
 
 from __future__ import annotations
@@ -668,6 +671,10 @@ COMPARISONS = (
     ("fixed_gabor", "analytic", "TCN − analytical decoder (both Fixed Gabor masks)"),
     ("learned_gabor", "analytic", "Learned Gabor TCN − analytical decoder"),
     ("streaming", "learned_gabor", "Streaming − TCN decoder (both learned Gabor masks)"),
+    # every other row of Table I against the paper's reference row, Learned Gabor (TCN)
+    ("freeform", "learned_gabor", "Freeform − Learned Gabor"),
+    ("no_sine", "learned_gabor", "No sine masks − Learned Gabor"),
+    ("no_envelope", "learned_gabor", "No Gaussian envelope − Learned Gabor"),
 )
 # (A, B, label, limit): RMSE(A) / RMSE(B) against a target; issue 16: the streaming decoder
 # within 10 % of the TCN
@@ -797,6 +804,7 @@ def ablate(
     results: dict = {
         "config": cfg.name,
         "config_source": recorded_source(cfg.source),
+        "config_hash": cell_hash(cfg),
         "scale": scale,
         "seeds": list(seeds),
         "data_seed": cfg.data_seed,
@@ -867,6 +875,7 @@ def ablate(
             results["height"] = {"ranges": list(height_ranges), "rows": rows}
             _write(out, results)
     results["wall_s"] = round(time.time() - t_start, 2)
+    results["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     _write(out, results)
     return results
 

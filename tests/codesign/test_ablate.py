@@ -375,3 +375,53 @@ def test_a_subset_table_has_blank_rows_only_between_groups_it_shows(result):
     full = [x for x in ablation_markdown(res).splitlines() if x.startswith("| ")]
     blanks = [i for i, x in enumerate(full) if x == "| | | | |"]  # three groups, all shown
     assert len(blanks) == 2 and all(full[i + 1] != "| | | | |" for i in blanks)
+
+
+# ----------------------------------------------------------------------------- publishing
+def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result, tmp_path):
+    from codesign import paper
+    from codesign.ablate import compare
+    from codesign.published import PublishError, publish, rebuild_ablation
+
+    out, res = result
+    dest = tmp_path / "docs" / "results" / "tiny"
+    written = publish(out, dest, out_name="runs/tiny-ablate")
+    assert dest / "ablation.json" in written and dest / "height.json" in written
+    summary = json.loads((dest / "ablation.json").read_text())
+    assert summary["config_hash"] == res["config_hash"] == cell_hash(_cfg().resolved())
+    assert summary["command"] == (
+        f"mvio ablate --config {res['config_source']} --tables ablation,height "
+        f"--variants {','.join(res['ablation'])} --seeds 0,1 --out runs/tiny-ablate"
+    )
+    rebuilt = rebuild_ablation(dest / "cells")
+    assert set(rebuilt) == set(VARIANTS)
+    for key, row in summary["rows"].items():
+        # the committed means are those of the per-seed values, and of the cells
+        vals = [s["test_rmse_m_s"] for s in row["seeds"].values()]
+        assert row["rmse_m_s"]["mean"] == pytest.approx(np.mean(vals), abs=1e-15)
+        assert rebuilt[key]["rmse_m_s"] == row["rmse_m_s"]
+        assert row["paper_rmse_m_s"] == paper.TABLE_I_RMSE_M_S.get(key)
+        if key == "learned_gabor":
+            assert row["vs_reference"] is None
+            continue
+        # every other row is paired against Learned Gabor, and the committed cells alone
+        # give the same intervals (a stale or edited JSON would not)
+        again = compare(rebuilt, key, "learned_gabor")
+        assert row["vs_reference"]["windows_ci"] == again["windows_ci"]
+        assert row["vs_reference"]["seeds_ci"] == again["seeds_ci"]
+        a = np.array([rebuilt[key]["seeds"][s]["test_err_m_s"] for s in ("0", "1")])
+        b = np.array([rebuilt["learned_gabor"]["seeds"][s]["test_err_m_s"] for s in ("0", "1")])
+        est = np.mean(np.sqrt((a**2).mean(1)) - np.sqrt((b**2).mean(1)))
+        assert again["windows_ci"]["estimate"] == pytest.approx(est)
+    md = (dest / "ablation.md").read_text()
+    assert "Beside the paper (arXiv 2605.19990, Table I)" in md
+    assert "| Fixed Gabors | 0.076 |" in md
+    hs = json.loads((dest / "height.json").read_text())
+    assert hs["ranges"] == [0.0, 0.5] and hs["rows"]["0"]["paper_rmse_m_s"]["0.5"] == 1.542
+    # a study without finished_utc (running or interrupted) is refused, and nothing written
+    (tmp_path / "running").mkdir()
+    unfinished = {k: v for k, v in res.items() if k != "finished_utc"}
+    (tmp_path / "running" / "results.json").write_text(json.dumps(unfinished))
+    with pytest.raises(PublishError, match="no 'finished_utc'"):
+        publish(tmp_path / "running", tmp_path / "nowhere")
+    assert not (tmp_path / "nowhere").exists()
