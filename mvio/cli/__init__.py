@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = (
     "export_decoder",
     "evaluate",
     "odometry",
+    "diagnose",
     "train",
     "ablate",
     "curve",

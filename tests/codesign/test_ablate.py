@@ -425,3 +425,32 @@ def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result,
     with pytest.raises(PublishError, match="no 'finished_utc'"):
         publish(tmp_path / "running", tmp_path / "nowhere")
     assert not (tmp_path / "nowhere").exists()
+
+
+# ---------------------------------------------------------------------- Fixed Gabor map
+def test_fixed_map_point_6_1_is_table_one_fixed_gabor_cell(result):
+    from codesign.fixed_map import fixed_gabor_map, map_cells
+
+    out, res = result
+    cfg = _cfg().resolved()
+    # the map's (6, 1) cell is Table I's Fixed Gabor cell: same config, same hash, same folder
+    (paper_cell,) = map_cells(cfg, (6.0,), (1.0,), (0,))
+    assert cell_hash(paper_cell.vcfg) == cell_hash(seeded_config(cfg, "fixed_gabor", 0))
+    m = fixed_gabor_map(_cfg(), out, (4.0, 6.0), (1.0,), (0,), progress=False)
+    pts = {(p["xi0"], p["sigma"]): p for p in m["points"]}
+    fixed0 = res["ablation"]["fixed_gabor"]["seeds"]["0"]
+    assert pts[(6.0, 1.0)]["test_rmse_m_s"]["0"] == fixed0["test"]["rmse_m_s"]
+    assert pts[(6.0, 1.0)]["config_hashes"]["0"] == fixed0["config_hash"]
+    # another point is another trained model (its own folder and errors)
+    assert pts[(4.0, 1.0)]["config_hashes"]["0"] != fixed0["config_hash"]
+    assert pts[(4.0, 1.0)]["test_rmse_m_s"]["0"] != fixed0["test"]["rmse_m_s"]
+    best = min(m["points"], key=lambda p: p["rmse_m_s"]["mean"])
+    assert (m["best"]["xi0"], m["best"]["sigma"]) == (best["xi0"], best["sigma"])
+    ci = m["best_minus_paper_windows_ci"]
+    assert ci["estimate"] <= 0.0 and ci["lo"] <= ci["estimate"] <= ci["hi"]
+    assert set(m["learned_masks"]) == {"0", "1"}
+    md = (out / "fixed_map.md").read_text()
+    assert f"**{best['rmse_m_s']['mean']:.4f}**" in md
+    assert (out / "fixed_map.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="xi0 = 20 is outside"):
+        fixed_gabor_map(_cfg(), out, (20.0,), (1.0,), (0,), progress=False)
