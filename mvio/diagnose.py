@@ -433,6 +433,27 @@ def held_integral(t_s, values, t0_s: float, t1_s: float) -> float:
     return float(np.sum(x * np.diff(edges)))
 
 
+def correlation_time_s(x, dt: float, max_lag_s: float = 10.0) -> float:
+    """Integral correlation time of a series sampled every ``dt`` s: ``dt (1 + 2 sum rho(l))``
+    over the lags before the autocorrelation rho first drops to 0 (at most ``max_lag_s``).
+    The integral of such noise over T grows as ``sigma sqrt(tau T)`` (white noise: tau = dt);
+    the decoder's windows overlap by 1 s, so its errors at a 30 Hz stride are far from white.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    x = x - x.mean()
+    var = float(x @ x)
+    if x.size < 3 or var <= 0 or dt <= 0:
+        return float(dt)
+    n_lag = min(x.size - 1, max(1, int(max_lag_s / dt)))
+    acc = 0.0
+    for lag in range(1, n_lag + 1):
+        rho = float(x[:-lag] @ x[lag:]) / var
+        if rho <= 0:
+            break
+        acc += rho
+    return float(dt * (1.0 + 2.0 * acc))
+
+
 def term_drifts(
     vectors: dict[str, np.ndarray], odometer_m: dict[str, float], length_m: float
 ) -> dict[str, dict[str, float]]:
@@ -511,8 +532,20 @@ def trajectory_budget(
     odometer["sampling"] = odo(t_est, target) - float(np.trapezoid(true_v[sel], true_t_s[sel]))
     vectors["heading"] = p_true - np.asarray(ref_displacement, dtype=np.float64)
     odometer["heading"] = 0.0
+    rest = terms["rest"]
+    dt = float(np.median(np.diff(t_est))) if t_est.size > 1 else 0.0
+    tau = correlation_time_s(rest, dt)
+    span_s = f.t1_s - f.t0_s
+    sig = _rms(rest)
     out = {
         "terms": term_drifts(vectors, odometer, length_m),
+        "rest_noise": {
+            "rms_m_s": sig,
+            "stride_s": dt,
+            "correlation_time_s": tau,
+            "white_at_stride_pct": 100.0 * sig * math.sqrt(dt * span_s) / length_m,
+            "with_correlation_time_pct": 100.0 * sig * math.sqrt(tau * span_s) / length_m,
+        },
         "endpoint_error_m": (p_kept - np.asarray(ref_displacement)).tolist(),
         "decoder_error_sum_check_m": float(
             np.hypot(*(sum(vectors[n] for n in DECODER_TERMS) - (p_raw - p_target)))
@@ -555,10 +588,10 @@ def window_table(model: ErrorModel, data: dict) -> list[str]:
         "",
         "| term | coefficient ± SE | RMS over the windows (m/s) | mean (m/s) |",
         "|:--|:-:|--:|--:|",
-        f"| {TERM_LABELS['speed']} | a = {_f(model.a)} ± {_f(model.se.get('a'))} m/s, "
+        f"| {_md(TERM_LABELS['speed'])} | a = {_f(model.a)} ± {_f(model.se.get('a'))} m/s, "
         f"b = {_f(model.b)} ± {_f(model.se.get('b'))} | {_f(_rms(terms['speed']))} | "
         f"{_f(np.mean(terms['speed']))} |",
-        f"| {TERM_LABELS['texture']} | k_tex spread (std over textures) "
+        f"| {_md(TERM_LABELS['texture'])} | k_tex spread (std over textures) "
         f"{_f(model.k_tex_spread)} | {_f(_rms(terms['texture']))} | "
         f"{_f(np.mean(terms['texture']))} |",
     ]
@@ -568,11 +601,12 @@ def window_table(model: ErrorModel, data: dict) -> list[str]:
         else:
             coef = f"left out: {model.dropped.get(name, '')}"
         lines.append(
-            f"| {TERM_LABELS[name]} | {coef} | {_f(_rms(terms[name]))} | "
+            f"| {_md(TERM_LABELS[name])} | {coef} | {_f(_rms(terms[name]))} | "
             f"{_f(np.mean(terms[name]))} |"
         )
     lines.append(
-        f"| {TERM_LABELS['rest']} | | {_f(_rms(terms['rest']))} | {_f(np.mean(terms['rest']))} |"
+        f"| {_md(TERM_LABELS['rest'])} | | {_f(_rms(terms['rest']))} | "
+        f"{_f(np.mean(terms['rest']))} |"
     )
     lines += [
         "",
@@ -586,6 +620,11 @@ def window_table(model: ErrorModel, data: dict) -> list[str]:
             f"{_f(100 * abs(k - 1), '.2f')} |"
         )
     return lines
+
+
+def _md(text: str) -> str:
+    """A table cell's text with its bars escaped (``|v|`` would split the cell)."""
+    return text.replace("|", "\\|")
 
 
 def _rms(x) -> float:
@@ -606,7 +645,7 @@ def trajectory_table(mean: dict, window_mean: dict | None, measured_pct: float) 
     for n in order:
         m = mean[n]
         row = (
-            f"| {TERM_LABELS[n]} | {_f(m['drift_alone_pct'], '.3f')} | "
+            f"| {_md(TERM_LABELS[n])} | {_f(m['drift_alone_pct'], '.3f')} | "
             f"{_f(m['share_pct'], '+.3f')} | {_f(m['odometer_pct'], '+.3f')} |"
         )
         if window_mean is not None:
@@ -682,7 +721,8 @@ def budget_markdown(result: dict) -> str:
         lines.append("Not computed.")
     else:
         lines.append(
-            f"{t['n']} trajectories ({', '.join(t['ids'])}; scale {t['scale']}, "
+            f"{t['n']} trajector{'y' if t['n'] == 1 else 'ies'} ({', '.join(t['ids'])}; "
+            f"scale {t['scale']}, "
             f"{t['duration_s']:g} s each after a {t['static_s']:g} s static start, "
             f"signals: {t['signals']}), {t['rate_hz']} Hz estimates; path "
             f"{t['mean_length_m']:.2f} m on average; {100 * t['kept_fraction']:.0f} % of the "
@@ -700,8 +740,12 @@ def budget_markdown(result: dict) -> str:
         lines += trajectory_table(t["mean"], t.get("window_model"), t["measured_drift_pct"])
         lines += [
             "",
-            f"A white-noise error of the zero-mean rest's r.m.s. would drift about "
-            f"{_f(t['white_noise_bound_pct'], '.3f')} % (sigma sqrt(dt T) / L).",
+            f"The zero-mean rest (r.m.s. {_f(t['rest_noise']['rms_m_s'])} m/s) would drift "
+            f"{_f(t['rest_noise']['white_at_stride_pct'], '.3f')} % if it were white at the "
+            f"{1000 * t['rest_noise']['stride_s']:.0f} ms stride (sigma sqrt(dt T) / L); its "
+            f"correlation time is {t['rest_noise']['correlation_time_s']:.2f} s (the windows "
+            f"overlap), for which sigma sqrt(tau T) / L = "
+            f"{_f(t['rest_noise']['with_correlation_time_pct'], '.3f')} %.",
             "",
             "**" + verdict(t["mean"]).replace("**", "") + "**",
         ]
@@ -1145,17 +1189,9 @@ def run_diagnose(
         )
         budgets.append(b)
     mean = mean_budget(budgets)
-    rest = decompose(pooled["v_hat"], pooled["v"], pooled["tex"], pooled["regressors"], tmodel)
-    dt = 1.0 / s.rate_hz
-    bound = np.mean(
-        [
-            _rms(rest["rest"])
-            * math.sqrt(dt * (d["fusion"].t1_s - d["fusion"].t0_s))
-            / d["length_m"]
-            * 100
-            for d in datas
-        ]
-    )
+    noise = {
+        k: float(np.mean([b["rest_noise"][k] for b in budgets])) for k in budgets[0]["rest_noise"]
+    }
     result["trajectories"] = {
         "n": len(datas),
         "ids": [d["id"] for d in datas],
@@ -1171,7 +1207,7 @@ def run_diagnose(
         "mean": mean,
         "window_model": mean_budget(budgets, "window_model") if wmodel_traj else None,
         "measured_drift_pct": float(np.mean([b["measured_drift_pct"] for b in budgets])),
-        "white_noise_bound_pct": float(bound),
+        "rest_noise": noise,
         "per_trajectory": budgets,
         "verdict": verdict(mean),
     }

@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+import argparse
 import shlex
 import sys
 
-from optics.cliargs import comma_list, positive_float, positive_int
+from optics.cliargs import positive_float, positive_int
+
+SCENARIOS = ("indoor", "outdoor")
+
+
+def scenario_list(text: str) -> tuple[str, ...]:
+    """``indoor``, ``outdoor`` or ``indoor,outdoor``: the suite's scenarios to drive."""
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in SCENARIOS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated list of {', '.join(SCENARIOS)}, got {text!r}"
+        )
+    return tuple(dict.fromkeys(names))
 
 
 def register(subparsers) -> None:
@@ -37,8 +51,8 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--scenarios",
-        type=comma_list(str),
-        default=("indoor", "outdoor"),
+        type=scenario_list,
+        default=SCENARIOS,
         help="scenarios to drive, among indoor,outdoor (default both; outdoor's terrain "
         "is slow to simulate)",
     )
