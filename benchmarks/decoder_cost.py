@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.inference import load_run_decoder
 from codesign.onnx_export import (
     OPSET,
     OrtDecoder,
@@ -32,6 +31,7 @@ from codesign.onnx_export import (
     graph_cost,
     quantize_onnx,
 )
+from codesign.run import load_run_decoder
 from codesign.streaming import StreamingDecoder
 from codesign.tcn import TCN
 

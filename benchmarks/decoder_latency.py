@@ -26,13 +26,13 @@ import numpy as np
 import torch
 
 from codesign import stream_ref as R
-from codesign.inference import load_run_decoder
 from codesign.onnx_export import (
     OrtDecoder,
     export_streaming,
     export_tcn,
     quantize_onnx,
 )
+from codesign.run import load_run_decoder
 from codesign.streaming import StreamingDecoder
 from codesign.tcn import TCN
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from codesign import data as D
-from codesign.inference import load_run_decoder
+from codesign.run import load_run_decoder
 from codesign.train import load_trained_run
 from odometry.signal_proc import extract_windows
 from optics.io import derive_seed

@@ -1,4 +1,4 @@
-"""Load a trained run and decode windows: the interface the odometry code depends on.
+"""A trained run's decoder on windows: the interface the odometry code depends on.
 
     dec = load_run("runs/robot").decoder   # codesign.run.load_run: the one run loader
     speed, logvar = dec.predict(windows)    # windows: (B, 2, 1000) np.ndarray of volts
@@ -118,11 +118,3 @@ def run_decoder(
     """The run's decoder object for its config's ``decoder``: a streaming run also streams."""
     cls = StreamingRunDecoder if config.decoder == "streaming" else RunDecoder
     return cls(model, config, mask_params, run_dir)
-
-
-def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") -> RunDecoder:
-    """The decoder of a run folder: ``codesign.run.load_run(run_dir, device).decoder``
-    (the one loader; it validates every file of the run)."""
-    from .run import load_run
-
-    return load_run(run_dir, device).decoder

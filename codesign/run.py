@@ -3,6 +3,7 @@
     run = load_run("runs/robot")            # TrainedRun, decoder on the CPU
     run.decoder.predict(windows)            # the run's TCN (codesign.inference.RunDecoder)
     run.mask()                              # optics Mask of RUN/mask_params.toml (fixed)
+    load_run_decoder("runs/robot")          # load_run("runs/robot").decoder
 
 A run folder is what :func:`codesign.train.train` writes. This module is the only reader of
 it for evaluation, the demo and the mask tools; every piece is required and a missing or
@@ -197,6 +198,12 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
         checkpoint_sha256=hashlib.sha256(data).hexdigest(),
         masks_sha256=mask_params_sha256(masks),
     )
+
+
+def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") -> RunDecoder:
+    """The decoder of a run folder: ``load_run(run_dir, device).decoder`` (the one loader;
+    it validates every file of the run)."""
+    return load_run(run_dir, device).decoder
 
 
 def fab_speed_decoder(decoder: RunDecoder) -> Callable[[np.ndarray, np.ndarray, float], np.ndarray]:

@@ -12,7 +12,7 @@ import torch
 from codesign import stream_ref as R
 from codesign.ablate import variant_config
 from codesign.config import ConfigError, load_config, loads_config
-from codesign.inference import RunDecoder, load_run_decoder, run_decoder
+from codesign.inference import RunDecoder, run_decoder
 from codesign.onnx_export import (
     OPSET,
     OrtDecoder,
@@ -21,6 +21,7 @@ from codesign.onnx_export import (
     graph_cost,
     quantize_onnx,
 )
+from codesign.run import load_run_decoder
 from codesign.streaming import (
     StreamingDecoder,
     StreamingSettings,

@@ -11,7 +11,7 @@ import torch
 
 from codesign import data as D
 from codesign.config import load_config
-from codesign.inference import load_run_decoder
+from codesign.run import load_run_decoder
 from codesign.tcn import TCN, gaussian_nll
 from codesign.train import (
     CodesignModel,
