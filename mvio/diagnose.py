@@ -15,7 +15,9 @@ textures' ``sum v^2`` (the common scale), and the regressors ``x_j`` of
 absolute yaw rate) centred on the fitted set's mean, so their average effect is in ``a``.
 Then ``e`` is the sum of the terms
 
-* ``speed``: ``a + (b - 1) v`` (a speed-dependent bias; regression to the mean shows as b < 1),
+* ``offset``: ``a`` and ``scale``: ``(b - 1) v``, together the speed-dependent bias
+  ``a + (b - 1) v`` (regression to the mean shows as b < 1 with a > 0 on mostly forward
+  driving; a plain scale error as b != 1 with a near 0),
 * ``texture``: ``(k_tex - b) v``, ``k_tex = g_tex``, the textures' spread about the common scale,
 * one term per regressor, ``c_j (x_j - mean x_j)``,
 * ``rest``: what the model leaves (zero-mean over the fitted set).
@@ -64,7 +66,8 @@ from optics.io import atomic_write_text, locks_output_dir
 REGRESSORS: tuple[str, ...] = ("height", "attitude", "accel", "abs_accel", "abs_yaw_rate")
 """The model's regressors (:func:`series_regressors`), in the order of the tables."""
 TERM_LABELS: dict[str, str] = {
-    "speed": "speed bias a + (b - 1) v",
+    "offset": "offset a",
+    "scale": "common scale (b - 1) v",
     "texture": "texture scale (k_tex - b) v",
     "height": "height deviation",
     "attitude": "terrain attitude (pitch, roll)",
@@ -76,7 +79,9 @@ TERM_LABELS: dict[str, str] = {
     "sampling": "update-rate hold of the true speed",
     "heading": "heading: gyro, slip, integration",
 }
-DECODER_TERMS: tuple[str, ...] = ("speed", "texture", *REGRESSORS, "rest")
+DECODER_TERMS: tuple[str, ...] = ("offset", "scale", "texture", *REGRESSORS, "rest")
+SPEED_BIAS = ("offset", "scale")
+"""Together the speed-dependent bias a + (b - 1) v."""
 TRAJECTORY_TERMS: tuple[str, ...] = (*DECODER_TERMS, "pipeline", "sampling", "heading")
 UNITS = {
     "height": "per unit of h / h_nom - 1",
@@ -247,7 +252,11 @@ class ErrorModel:
         ok = (tex >= 0) & (tex < k.size)
         kt = np.where(ok, k[np.clip(tex, 0, k.size - 1)], np.nan)
         dk = np.where(np.isfinite(kt), kt - self.b, 0.0)
-        out = {"speed": self.a + (self.b - 1.0) * v, "texture": dk * v}
+        out = {
+            "offset": np.full(v.shape, self.a),
+            "scale": (self.b - 1.0) * v,
+            "texture": dk * v,
+        }
         for name in REGRESSORS:
             if name in self.slopes:
                 x = np.asarray(regressors[name], dtype=np.float64)
@@ -537,8 +546,15 @@ def trajectory_budget(
     tau = correlation_time_s(rest, dt)
     span_s = f.t1_s - f.t0_s
     sig = _rms(rest)
+    drifts = term_drifts(vectors, odometer, length_m)
+    both = vectors["offset"] + vectors["scale"]
     out = {
-        "terms": term_drifts(vectors, odometer, length_m),
+        "terms": drifts,
+        "speed_bias": {  # a + (b - 1) v, the two rows together
+            "drift_alone_pct": 100.0 * float(np.hypot(*both)) / length_m,
+            "share_pct": sum(drifts[n]["share_pct"] for n in SPEED_BIAS),
+            "odometer_pct": sum(drifts[n]["odometer_pct"] for n in SPEED_BIAS),
+        },
         "rest_noise": {
             "rms_m_s": sig,
             "stride_s": dt,
@@ -588,9 +604,10 @@ def window_table(model: ErrorModel, data: dict) -> list[str]:
         "",
         "| term | coefficient ± SE | RMS over the windows (m/s) | mean (m/s) |",
         "|:--|:-:|--:|--:|",
-        f"| {_md(TERM_LABELS['speed'])} | a = {_f(model.a)} ± {_f(model.se.get('a'))} m/s, "
-        f"b = {_f(model.b)} ± {_f(model.se.get('b'))} | {_f(_rms(terms['speed']))} | "
-        f"{_f(np.mean(terms['speed']))} |",
+        f"| {TERM_LABELS['offset']} | a = {_f(model.a)} ± {_f(model.se.get('a'))} m/s | "
+        f"{_f(_rms(terms['offset']))} | {_f(np.mean(terms['offset']))} |",
+        f"| {TERM_LABELS['scale']} | b = {_f(model.b)} ± {_f(model.se.get('b'))} | "
+        f"{_f(_rms(terms['scale']))} | {_f(np.mean(terms['scale']))} |",
         f"| {_md(TERM_LABELS['texture'])} | k_tex spread (std over textures) "
         f"{_f(model.k_tex_spread)} | {_f(_rms(terms['texture']))} | "
         f"{_f(np.mean(terms['texture']))} |",
@@ -738,7 +755,12 @@ def budget_markdown(result: dict) -> str:
         )
         lines.append("")
         lines += trajectory_table(t["mean"], t.get("window_model"), t["measured_drift_pct"])
+        sb = t["speed_bias"]
         lines += [
+            "",
+            f"The speed-dependent bias a + (b - 1) v (offset and common scale together) "
+            f"alone: {_f(sb['drift_alone_pct'], '.3f')} % of path (signed share "
+            f"{_f(sb['share_pct'], '+.3f')} %, odometer {_f(sb['odometer_pct'], '+.3f')} %).",
             "",
             f"The zero-mean rest (r.m.s. {_f(t['rest_noise']['rms_m_s'])} m/s) would drift "
             f"{_f(t['rest_noise']['white_at_stride_pct'], '.3f')} % if it were white at the "
@@ -789,7 +811,8 @@ def plot_v_hat(panels: list[tuple[str, dict, ErrorModel]], path: Path) -> Path:
 
 
 def plot_texture_scale(models: list[tuple[str, ErrorModel]], path: Path) -> Path:
-    """k_tex per texture (joint fit, ±SE) and the raw sum(v_hat v)/sum(v^2), per model."""
+    """k_tex per texture (joint fit, ± SE) and the raw sum(v_hat v)/sum(v^2), per model,
+    with each model's common scale b."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -798,19 +821,20 @@ def plot_texture_scale(models: list[tuple[str, ErrorModel]], path: Path) -> Path
     from optics.io import save_figure_atomic
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    width = 0.8 / len(models)
+    width = 0.6 / len(models)
     for j, (label, m) in enumerate(models):
         x = np.arange(len(m.texture_names)) + (j - (len(models) - 1) / 2) * width
-        k = np.asarray(m.k_tex)
         se = np.array([m.se.get("k:" + n, np.nan) for n in m.texture_names])
-        ax.bar(x, k - 1, width * 0.9, bottom=1, yerr=se, capsize=3, alpha=0.7, label=label)
-        ax.plot(x, m.k_tex_raw, "kx", ms=6)
-        ax.axhline(m.b, color=f"C{j}", ls=":", lw=1)
+        ax.errorbar(x, m.k_tex, yerr=se, fmt="o", color=f"C{j}", capsize=3, label=f"{label}")
+        ax.plot(x, m.k_tex_raw, "x", color=f"C{j}", ms=7)
+        ax.axhline(m.b, color=f"C{j}", ls=":", lw=1, label=f"b ({label}) = {m.b:.3f}")
+    ax.plot([], [], "kx", label="sum(v_hat v) / sum(v²)")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_xticks(np.arange(len(models[0][1].texture_names)))
     ax.set_xticklabels(models[0][1].texture_names)
-    ax.set_ylabel("scale k_tex (bars ± SE; x: sum(v_hat v)/sum(v²); dotted: b)")
-    ax.set_title("per-texture scale of the decoded speed", fontsize=9)
+    ax.set_xlim(-0.6, len(models[0][1].texture_names) - 0.4)
+    ax.set_ylabel("scale k_tex (± SE)")
+    ax.set_title("per-texture scale of the decoded speed (1: exact)", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return save_figure_atomic(fig, path, dpi=110)
@@ -836,6 +860,15 @@ def plot_drift_terms(mean: dict, measured_pct: float, path: Path) -> Path:
         label="drift alone",
     )
     ax.plot([mean[n]["share_pct"] for n in order], y, "k|", ms=10, label="signed share")
+    top = max(mean[n]["drift_alone_pct"] for n in order) or 1.0
+    for yi, n in zip(y, order):
+        ax.text(
+            mean[n]["drift_alone_pct"] + 0.01 * top,
+            yi,
+            f"{mean[n]['drift_alone_pct']:.3g}",
+            va="center",
+            fontsize=7,
+        )
     ax.axvline(measured_pct, color="r", lw=1.2, label=f"measured drift {measured_pct:.2f} %")
     ax.axvline(0, color="k", lw=0.6)
     ax.set_yticks(y)
@@ -1208,6 +1241,10 @@ def run_diagnose(
         "window_model": mean_budget(budgets, "window_model") if wmodel_traj else None,
         "measured_drift_pct": float(np.mean([b["measured_drift_pct"] for b in budgets])),
         "rest_noise": noise,
+        "speed_bias": {
+            k: float(np.mean([b["speed_bias"][k] for b in budgets]))
+            for k in budgets[0]["speed_bias"]
+        },
         "per_trajectory": budgets,
         "verdict": verdict(mean),
     }

@@ -69,7 +69,8 @@ def test_the_fit_recovers_texture_scales_speed_bias_and_a_regressor():
     terms = dg.decompose(v_hat, v, tex, regs, m)
     assert set(terms) == set(dg.DECODER_TERMS)
     np.testing.assert_allclose(sum(terms.values()), v_hat - v, atol=1e-12)
-    np.testing.assert_allclose(terms["speed"], m.a + (m.b - 1) * v)
+    np.testing.assert_allclose(terms["offset"] + terms["scale"], m.a + (m.b - 1) * v)
+    np.testing.assert_allclose(terms["offset"], m.a)
     np.testing.assert_allclose(terms["texture"], (np.asarray(m.k_tex)[tex] - m.b) * v)
     assert np.sqrt(np.mean(terms["rest"] ** 2)) == pytest.approx(0.03, rel=0.05)
 
@@ -219,8 +220,13 @@ def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path)
     assert rec["decoder_error_sum_check_m"] < 1e-9
     # the injected 6 % scale is the largest term, near its closed form on this path
     order = sorted(dg.TRAJECTORY_TERMS, key=lambda n: -mean[n]["drift_alone_pct"])
-    assert order[0] == "speed", order
-    assert 3.0 < mean["speed"]["drift_alone_pct"] < 6.5
+    assert order[0] == "scale", order
+    assert 3.0 < mean["scale"]["drift_alone_pct"] < 6.5
+    assert mean["offset"]["drift_alone_pct"] < 0.5
+    sb = t["speed_bias"]
+    assert sb["share_pct"] == pytest.approx(
+        mean["offset"]["share_pct"] + mean["scale"]["share_pct"]
+    )
     assert abs(mean["texture"]["drift_alone_pct"]) < 0.5
     # the files
     d = tmp_path / "d"
@@ -228,9 +234,9 @@ def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path)
         assert (d / f).is_file(), f
     assert json.loads((d / "budget.json").read_text())["provenance"]["command"] == "test"
     md = (d / "budget.md").read_text()
-    assert "speed bias a + (b - 1) v" in md
+    assert "The speed-dependent bias a + (b - 1) v" in md
     rows = [ln for ln in md.splitlines() if ln.startswith("| ") and "% of path)" not in ln]
-    assert rows[0].startswith("| speed bias"), rows[:2]
+    assert rows[0].startswith("| common scale (b - 1) v"), rows[:2]
     assert "\\|acceleration\\|" in md  # a cell's bars escaped: the table keeps its columns
     for key in ("machine", "date", "config_hash", "decoder_sha256"):
         assert r["provenance"][key]
@@ -242,7 +248,7 @@ def test_an_exact_decoder_leaves_the_heading_and_the_hold(tmp_path):
     )
     mean = r["trajectories"]["mean"]
     assert r["trajectories"]["model"]["b"] == pytest.approx(1.0, abs=0.01)
-    assert mean["speed"]["drift_alone_pct"] < 0.5 and mean["texture"]["drift_alone_pct"] < 0.1
+    assert mean["scale"]["drift_alone_pct"] < 0.5 and mean["texture"]["drift_alone_pct"] < 0.1
 
 
 # ------------------------------------------------------------------------- a trained run
