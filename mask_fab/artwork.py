@@ -32,6 +32,8 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
+from .writers import write_artwork
+
 ARTWORK_SUFFIXES = (".svg", ".pdf", ".gds")
 NM_PER_MM = 1e6
 PT_PER_MM = 72.0 / 25.4
@@ -868,8 +870,6 @@ def compare_artwork(art: Artwork, expected: Artwork, squares_mm, names, process)
 
 def expected_artwork(layout, fmt: str) -> Artwork:
     """The layout rendered by the writer of ``fmt`` and read back by the same parser."""
-    from .export import write_artwork
-
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"expected.{fmt}"
         write_artwork(layout, p, fmt)

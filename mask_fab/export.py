@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import importlib
-import os
 import re
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,14 +11,21 @@ from pathlib import Path
 import numpy as np
 
 from optics.geometry import SensorGeometry
-from optics.io import atomic_write_bytes, atomic_write_text, load_toml
+from optics.io import load_toml
 from optics.masks import MaskParams
 
-from .checks import CheckReport, CheckSettings, run_checks
+from .artwork import (
+    ArtworkError,
+    compare_artwork,
+    expected_artwork,
+    layout_from_artwork,
+    read_artwork,
+    split_masks,
+)
+from .checks import CheckReport, CheckResult, CheckSettings, run_checks
 from .layout import Layout, build_layout
 from .process import ProcessProfile, load_process, profile_from_dict
-
-FORMATS = ("svg", "pdf", "gds")
+from .writers import FORMATS, write_artwork
 
 
 @dataclass
@@ -59,8 +64,6 @@ class TrainedDesign:
 
 def design_from_metadata(meta: dict, path: str | Path) -> Design:
     """The design embedded in an artwork file (``mask_fab.artwork`` reads the metadata)."""
-    from .artwork import ArtworkError
-
     try:
         params = MaskParams.from_toml_dict(meta["mask"], source=str(path))
         geo = SensorGeometry.from_dict(meta["geometry"], source=f"{path} geometry")
@@ -72,8 +75,6 @@ def design_from_metadata(meta: dict, path: str | Path) -> Design:
 
 def read_artwork_design(path: Path) -> Design:
     """The design embedded in an artwork file this package exported (SVG, PDF or GDSII)."""
-    from .artwork import read_artwork
-
     return design_from_metadata(read_artwork(path).metadata, path)
 
 
@@ -143,32 +144,6 @@ def make_layout(design: Design, process: ProcessProfile, title: str = "") -> Lay
     return lay
 
 
-def write_artwork(layout: Layout, out: str | Path, fmt: str) -> Path:
-    out = Path(out)
-    if fmt == "svg":
-        from .svg import render_svg
-
-        return atomic_write_text(out, render_svg(layout))
-    if fmt == "pdf":
-        from .pdf import render_pdf
-
-        return atomic_write_bytes(out, render_pdf(layout))
-    if fmt == "gds":
-        from .gds import build_library
-
-        lib = build_library(layout)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".gds", dir=out.parent)
-        os.close(fd)
-        try:
-            lib.write_gds(tmp)
-            data = Path(tmp).read_bytes()
-        finally:
-            os.unlink(tmp)
-        return atomic_write_bytes(out, data)
-    raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
-
-
 def format_for(out: str | Path, fmt: str | None) -> str:
     if fmt:
         if fmt not in FORMATS:
@@ -215,15 +190,6 @@ def check_artwork(path: str | Path, settings_for=None) -> CheckReport:
     frequency and quadrature on the rows rebuilt from its area, coverage per mask.
     ``settings_for(layout) -> CheckSettings`` (default: the defaults) gets the rebuilt
     layout (a decoder may need it)."""
-    from .artwork import (
-        compare_artwork,
-        expected_artwork,
-        layout_from_artwork,
-        read_artwork,
-        split_masks,
-    )
-    from .checks import CheckResult
-
     art = read_artwork(path)
     meta = art.metadata
     d = design_from_metadata(meta, path)

@@ -205,7 +205,8 @@ def _odometry(out: Path, sc: DemoScale, log) -> dict:
 
 def _masks(out: Path, sc: DemoScale, log) -> dict:
     from mask_fab.checks import CheckSettings, run_checks
-    from mask_fab.export import make_layout, resolve_process, write_artwork
+    from mask_fab.export import make_layout, resolve_process
+    from mask_fab.writers import write_artwork
 
     from .runs import trained_design
 

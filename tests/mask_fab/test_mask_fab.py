@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mask_fab.checks import CheckSettings, check_min_features, run_checks
-from mask_fab.export import load_design, make_layout, write_artwork
+from mask_fab.export import load_design, make_layout
 from mask_fab.gds import LAYER_MASK
 from mask_fab.layout import build_layout
 from mask_fab.montecarlo import analytic_decoder, run_monte_carlo, simulate_pairs
@@ -29,6 +29,7 @@ from mask_fab.process import (
 )
 from mask_fab.signal import Perturbation, freq_phase
 from mask_fab.svg import render_svg
+from mask_fab.writers import write_artwork
 from mvio.cli import check_mask, export_mask
 from optics import MaskParams, SensorGeometry
 

@@ -19,10 +19,10 @@ from mask_fab.artwork import (
 )
 from mask_fab.checks import check_min_features
 from mask_fab.drc import measure_rects
-from mask_fab.export import write_artwork
 from mask_fab.feasibility import can_make, drc_guarantee, sample_designs
 from mask_fab.layout import build_layout
 from mask_fab.process import load_process, shipped_processes
+from mask_fab.writers import write_artwork
 from optics import MaskParams, SensorGeometry
 
 FILM = MaskParams(xi0=6.26, sigma=1.35)  # the design: 15.2 um spaces before the fix
