@@ -14,28 +14,45 @@ import sys
 from pathlib import Path
 
 SUBCOMMAND_MODULES = (
+    "demo",
     "simulate",
-    "export_mask",
-    "check_mask",
-    "export_decoder",
-    "evaluate",
-    "odometry",
-    "diagnose",
+    "render",
+    "calibrate",
     "train",
     "ablate",
     "curve",
-    "render",
-    "demo",
-    "calibrate",
+    "evaluate",
+    "odometry",
+    "diagnose",
+    "check_mask",
+    "export_mask",
+    "export_decoder",
 )
-"""The subcommand modules of this package, in the order ``mvio --help`` lists them."""
+"""The subcommand modules of this package, in the order ``mvio --help`` lists them: the
+order of the work (the demo, which runs all of it; then signals, renders, calibration,
+co-design, evaluation, odometry on a recording, and fabrication)."""
+
+DESCRIPTION = """\
+Minimalist visual-inertial odometry: simulate, render, calibrate, train, evaluate
+and fabricate the four-photodiode Gabor sensor.
+
+New here? Start with 'mvio demo --out runs/demo' (about 15 min on 2 cores): the
+whole study on built-in data, written up in runs/demo/report.md."""
+
+EPILOG = """\
+The commands are listed in the order of the work. 'mvio COMMAND --help' gives a
+command's options, each with its default and unit."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from ._args import CommandParser
+
+    parser = CommandParser(
         prog="mvio",
-        description="Minimalist visual-inertial odometry: simulate, render, calibrate, train, "
-        "evaluate and fabricate the four-photodiode Gabor sensor.",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
     from optics import __version__
 

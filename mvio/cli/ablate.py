@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from codesign.ablate import TABLES, VARIANTS
 from optics.cliargs import comma_list, positive_int
 
+from ._args import add_command
 from .train import _common, _load
 
 
@@ -32,7 +34,8 @@ def _ablate(args) -> int:
 
 
 def register(sub) -> None:
-    a = sub.add_parser(
+    a = add_command(
+        sub,
         "ablate",
         help="the paper's mask/component ablation and height tables",
         description="Train and test Learned Gabor, Fixed Gabor, Freeform, No sine masks, No "
@@ -40,25 +43,31 @@ def register(sub) -> None:
         "height-range table; writes ablation.md, height.md and results.json under --out.",
     )
     _common(a)
-    a.add_argument("--tables", help="comma-separated: ablation,height (default both)")
+    a.add_argument(
+        "--tables",
+        metavar="LIST",
+        help=f"comma-separated subset of {','.join(TABLES)} (default: all)",
+    )
     a.add_argument(
         "--variants",
-        help="comma-separated subset of learned_gabor,fixed_gabor,freeform,no_sine,"
-        "no_envelope,analytic,streaming",
+        metavar="LIST",
+        help=f"comma-separated subset of {', '.join(VARIANTS)} (default: all)",
     )
     a.add_argument(
         "--seeds",
         type=comma_list(int),
-        help="comma-separated training seeds, e.g. 0,1,2 (default: the config's seed); every "
-        "seed trains on the same data (the data seed is the config's seed or [data] seed). "
-        "Re-running the same command reuses finished (variant, seed) cells and resumes a "
-        "partly trained one",
+        metavar="LIST",
+        help="comma-separated training seeds, integers, e.g. 0,1,2 (default: the config's "
+        "seed); every seed trains on the same data (the data seed is the config's seed or "
+        "[data] seed). Re-running the same command reuses finished (variant, seed) cells "
+        "and resumes a partly trained one",
     )
     a.add_argument(
         "--jobs",
         type=positive_int,
         default=1,
-        help="worker processes (default 1: cells one after another in this process). N > 1: "
+        metavar="N",
+        help="worker processes (default: 1, cells one after another in this process). N > 1: "
         "N processes of one torch thread each compute independent cells (on 2 cores: "
         "--jobs 2); same cells and tables, no progress bars. An interrupted run resumes "
         "with the same command",

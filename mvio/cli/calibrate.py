@@ -11,9 +11,12 @@ from optics.cliargs import positive_float
 from scenes.calibrate.pipeline import SCALES
 from scenes.calibrate.renders import LIGHTS
 
+from ._args import add_command, renamed
+
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    p = add_command(
+        sub,
         "calibrate",
         help="calibrate and validate the analytic simulator against Mitsuba renders",
         description="Render a calibration set (response kernels over heights h_nom +-25 % and "
@@ -24,21 +27,39 @@ def register(sub) -> None:
         "DIR/report.md with figures. Renders are cached by content (DIR/render_cache or "
         "--cache), so a second run with other fit settings renders nothing.",
     )
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument(
         "--scale",
         choices=SCALES,
         default="small",
-        help="tiny: ~1-2 min on 2 cores (tests, demo); small; full",
+        help="preset size: tiny (~1-2 min on 2 cores: tests, demo), small or full "
+        "(docs/calibration.md)",
     )
-    p.add_argument("--cache", type=Path, default=None, help="render cache directory")
     p.add_argument(
-        "--lights", default=",".join(LIGHTS), help=f"comma-separated subset of {','.join(LIGHTS)}"
+        "--cache",
+        type=Path,
+        metavar="DIR",
+        help="render cache directory (default: DIR/render_cache)",
     )
-    p.add_argument("--mask-params", type=Path, help="mask TOML; default: Fixed Gabor (6, 1, 1)")
-    p.add_argument("--h-nom", type=positive_float, default=0.06, help="nominal height h_nom, m")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variant", default=None, help="Mitsuba variant (default: automatic)")
+    p.add_argument(
+        "--lights",
+        default=",".join(LIGHTS),
+        metavar="LIST",
+        help=f"comma-separated subset of {','.join(LIGHTS)}",
+    )
+    p.add_argument(
+        "--mask-params",
+        type=Path,
+        metavar="TOML",
+        help="mask TOML (default: the paper's Fixed Gabor (6, 1, 1))",
+    )
+    p.add_argument(
+        "--h-nom-m", type=positive_float, default=0.06, metavar="M", help="nominal height, m"
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="render seed, an integer")
+    p.add_argument(
+        "--variant", metavar="NAME", help="Mitsuba variant (default: automatic, GPU if present)"
+    )
     p.add_argument(
         "--no-crosstalk-term",
         action="store_true",
@@ -63,10 +84,13 @@ def register(sub) -> None:
         "--fast-resolution",
         type=int,
         default=128,
+        metavar="N",
         help="the calibrated simulator's fast-path grid, samples per mask width (8-512), "
         "validated and written into calibration.toml",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages")
+    renamed(p, "--h-nom", "--h-nom-m")
+    renamed(p, "--quiet", "--no-progress")
     p.set_defaults(func=_run)
 
 
@@ -80,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:
-        if not args.quiet:
+        if not args.no_progress:
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
     settings = CalibrationSettings(
@@ -91,7 +115,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         variant=args.variant,
         mask_params=params,
-        geometry=SensorGeometry(h_nom_m=args.h_nom),
+        geometry=SensorGeometry(h_nom_m=args.h_nom_m),
         crosstalk_term=not args.no_crosstalk_term,
         fit_exponent=args.fit_exponent,
         fit_blur=args.fit_blur,

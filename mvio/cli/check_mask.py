@@ -20,26 +20,49 @@ from mask_fab.process import PRINT_SIDES, shipped_processes
 from optics.cliargs import positive_float, positive_int
 
 from ..runs import trained_design
+from ._args import add_command, renamed
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--process",
-        help=f"process profile: a shipped name ({', '.join(shipped_processes())}) or a TOML file",
-    )
-    p.add_argument("--h-nom-m", type=positive_float, help="override the nominal height h_nom (m)")
-    p.add_argument("--print-side", choices=PRINT_SIDES, help="override the profile's print side")
-    p.add_argument(
-        "--mc-samples", type=positive_int, default=40, help="Monte Carlo samples (default 40)"
+        metavar="NAME",
+        help=f"process profile: a shipped name ({', '.join(shipped_processes())}) or a TOML "
+        "file (default: the design's own process, else inkjet)",
     )
     p.add_argument(
-        "--quadrature-tol-deg", type=positive_float, default=2.0, help="quadrature tolerance (deg)"
+        "--h-nom-m",
+        type=positive_float,
+        metavar="M",
+        help="nominal height, m (default: the design's)",
+    )
+    p.add_argument(
+        "--print-side",
+        choices=PRINT_SIDES,
+        help="side the films are printed on (default: the process profile's)",
+    )
+    p.add_argument(
+        "--mc-samples",
+        type=positive_int,
+        default=40,
+        metavar="N",
+        help="Monte Carlo samples of fabrication error",
+    )
+    p.add_argument(
+        "--quadrature-tol-deg",
+        type=positive_float,
+        default=2.0,
+        metavar="DEG",
+        help="allowed error of the printed cos-sin phase difference from 90 deg, deg",
     )
     p.add_argument(
         "--decoder",
+        metavar="SPEC",
         help="decoder for the Monte Carlo speed RMSE: 'analytic' or 'module:callable' "
-        "(callable(s_cos, s_sin, fs) -> speed); without it only frequency/phase are reported",
+        "(callable(s_cos, s_sin, fs) -> speed); default: none, only frequency/phase are "
+        "reported (with --run: the run's own decoder)",
     )
+    renamed(p, "--h-nom", "--h-nom-m")
 
 
 def _trained(args) -> TrainedDesign | None:
@@ -77,7 +100,7 @@ def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettin
 
 def _check(args) -> int:
     if (args.file is None) == (args.run is None):
-        raise ValueError("check-mask: give exactly one of FILE or --run RUN")
+        raise ValueError("give exactly one of FILE or --run RUN")
     trained = _trained(args)
     if trained is not None:
         design = trained.design
@@ -109,7 +132,7 @@ def _check(args) -> int:
             return 0 if report.ok else 1
         if not (f.is_dir() or f.suffix.lower() == ".toml"):
             raise ValueError(
-                f"check-mask: cannot tell what {str(f)!r} is from its extension "
+                f"cannot tell what {str(f)!r} is from its extension "
                 f"{f.suffix or '(none)'!r}: give a mask TOML, a run folder or artwork "
                 f"({', '.join(ARTWORK_SUFFIXES)})"
             )
@@ -124,7 +147,8 @@ def _check(args) -> int:
 
 
 def register(subparsers) -> None:
-    c = subparsers.add_parser(
+    c = add_command(
+        subparsers,
         "check-mask",
         help="fabrication checks of a mask design on a process",
         description="Run the fabrication checks of docs/mask_fab.md. FILE is a mask TOML, a "
@@ -132,11 +156,17 @@ def register(subparsers) -> None:
         "from the geometry in the file, compared with the design embedded in it; --run RUN "
         "checks a trained run's masks and evaluates their speed RMSE with the run's own TCN.",
     )
-    c.add_argument("file", metavar="FILE", nargs="?")
+    c.add_argument(
+        "file",
+        metavar="FILE",
+        nargs="?",
+        help="mask TOML, run folder, or artwork (SVG, PDF, GDSII); default: none, give --run",
+    )
     c.add_argument(
         "--run",
+        metavar="RUN",
         help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
-        "speed RMSE",
+        "speed RMSE (default: none, give FILE)",
     )
     _common(c)
     c.set_defaults(func=_check)

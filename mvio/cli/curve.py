@@ -6,6 +6,7 @@ from pathlib import Path
 
 from optics.cliargs import comma_list
 
+from ._args import add_command
 from .train import _common, _load
 
 
@@ -34,7 +35,8 @@ def _curve(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    p = add_command(
+        sub,
         "curve",
         help="learning curves: validation RMSE against steps and training windows, and what "
         "limits it (data, signal-to-noise, capacity)",
@@ -49,28 +51,32 @@ def register(sub) -> None:
         "--windows",
         required=True,
         type=comma_list(int),
-        help="comma-separated training-set sizes, e.g. 375,750,1500,3000 (each at most the "
-        "config's [data] n_train_windows at its scale)",
+        metavar="LIST",
+        help="comma-separated training-set sizes in windows, e.g. 375,750,1500,3000 (each "
+        "at most the config's [data] n_train_windows at its scale)",
     )
     p.add_argument(
         "--schedules",
         default="base",
+        metavar="LIST",
         help="comma-separated override sets trained at every size; the first is the primary "
         "(the verdict's). Built-in: base (the config's own schedule), fast (10x lr, cosine "
-        "decay to 1 %%, 40 %% of the epochs); more from --overrides (default: base)",
+        "decay to 1 %%, 40 %% of the epochs); more from --overrides",
     )
     p.add_argument(
         "--overrides",
         type=Path,
+        metavar="TOML",
         help="TOML file of named override sets: [NAME.train] lr = 3e-4 ... (tables train, "
-        "tcn, streaming, electronics; key decoder)",
+        "tcn, streaming, electronics; key decoder; default: the built-in sets only)",
     )
     p.add_argument(
         "--noise-scales",
         type=comma_list(float),
         default=(),
-        help="comma-separated electronics-noise factors (e.g. 0.1,0) for signal-to-noise "
-        "variants of the primary schedule at the largest size",
+        metavar="LIST",
+        help="comma-separated electronics-noise factors, dimensionless (e.g. 0.1,0), for "
+        "signal-to-noise variants of the primary schedule at the largest size",
     )
     p.add_argument(
         "--equal-steps",

@@ -6,12 +6,14 @@ import argparse
 from pathlib import Path
 
 from ..demo import DEMO_SCALES, run_demo
+from ._args import add_command
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    p = add_command(
+        sub,
         "demo",
-        help="run the whole study on built-in data and write report.md / report.html",
+        help="start here: run the whole study on built-in data and write report.md / report.html",
         description="Render and calibrate, co-design masks and TCN on the quick config with "
         "its baselines, evaluate odometry, export print-ready masks, and write a report. A "
         "second run reuses every finished step; an interrupted run resumes.",
@@ -21,7 +23,7 @@ def register(sub) -> None:
         "--scale",
         choices=sorted(DEMO_SCALES),
         default="standard",
-        help="standard (~15 min on 2 cores) or smoke (a tiny check run)",
+        help="preset size: standard (~15 min on 2 cores) or smoke (a tiny check run)",
     )
     p.add_argument("--fresh", action="store_true", help="delete a previous demo in --out first")
     p.set_defaults(func=_run)

@@ -23,9 +23,13 @@ def scenario_list(text: str) -> tuple[str, ...]:
 
 
 def register(subparsers) -> None:
-    from odometry.signal_proc import STRIDE_MS
+    from odometry.signal_proc import STRIDE_MS, GateSettings
 
-    p = subparsers.add_parser(
+    from ..evaluation import SCALES
+    from ._args import add_command, renamed
+
+    p = add_command(
+        subparsers,
         "diagnose",
         help="error budget of the speed estimate: scale per texture, a + b v, height, "
         "acceleration, turning, pipeline; the drift each term alone produces",
@@ -39,58 +43,81 @@ def register(subparsers) -> None:
     p.add_argument(
         "--run",
         required=True,
+        metavar="RUN",
         help="trained run folder, or 'analytical' (trajectories only: no test split)",
     )
-    p.add_argument("--out", required=True, help="output folder (everything is written here)")
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="output folder (everything is written here)"
+    )
     p.add_argument(
         "--scale",
-        choices=("tiny", "small", "full"),
+        choices=tuple(SCALES),
         default="tiny",
-        help="preset of the evaluation suite's trajectories (default tiny: one 20 s run per "
-        "scenario)",
+        help="preset of the evaluation suite's trajectories (tiny: one 20 s run per scenario)",
     )
     p.add_argument(
         "--scenarios",
         type=scenario_list,
         default=SCENARIOS,
-        help="scenarios to drive, among indoor,outdoor (default both; outdoor's terrain "
-        "is slow to simulate)",
+        metavar="LIST",
+        help=f"scenarios to drive, among {','.join(SCENARIOS)} (default: both; outdoor's "
+        "terrain is slow to simulate)",
     )
     p.add_argument(
-        "--rate",
+        "--rate-hz",
         type=int,
         choices=sorted(STRIDE_MS),
         default=30,
-        help="update rate of the speed estimates, Hz (default 30)",
+        metavar="HZ",
+        help=f"update rate of the speed estimates, Hz, one of "
+        f"{', '.join(str(r) for r in sorted(STRIDE_MS))}",
     )
     p.add_argument(
         "--test-windows",
         type=positive_int,
         default=None,
+        metavar="N",
         help="windows drawn from the run's test split (default: the run's own test windows)",
     )
     p.add_argument(
         "--duration-s",
         type=positive_float,
         default=None,
+        metavar="S",
         help="moving duration of each trajectory, s (default: the preset's)",
     )
     p.add_argument(
-        "--max-sigma",
+        "--max-sigma-m-s",
         type=positive_float,
         default=None,
-        help="drop estimates with predicted std above this (m/s; default 0.05)",
+        metavar="V",
+        help="drop estimates with a predicted std above this, m/s (default: "
+        f"{GateSettings.max_sigma_m_s:g})",
     )
-    p.add_argument("--median", type=positive_int, default=None, help="median filter length (odd)")
+    p.add_argument(
+        "--median",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"median filter length, estimates (odd; default: {GateSettings.median_kernel})",
+    )
     p.add_argument(
         "--signals",
         choices=("simulator", "toy"),
         default="simulator",
         help="detector signals: the optics simulator, or ideal quadrature (tests)",
     )
-    p.add_argument("--seed", type=int, default=0, help="the suite's seed (as mvio evaluate's)")
-    p.add_argument("--device", default="cpu", help="torch device for the decoder")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the suite's seed, an integer (as mvio evaluate's)",
+    )
+    p.add_argument("--device", default="cpu", metavar="NAME", help="torch device for the decoder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    renamed(p, "--rate", "--rate-hz")
+    renamed(p, "--max-sigma", "--max-sigma-m-s")
     p.set_defaults(func=run_diagnose_command)
 
 
@@ -101,11 +128,11 @@ def run_diagnose_command(args) -> int:
     settings = DiagnoseSettings(
         scale=args.scale,
         scenarios=tuple(args.scenarios),
-        rate_hz=args.rate,
+        rate_hz=args.rate_hz,
         test_windows=args.test_windows,
         duration_s=args.duration_s,
         seed=args.seed,
-        max_sigma_m_s=args.max_sigma,
+        max_sigma_m_s=args.max_sigma_m_s,
         median_kernel=args.median,
         signals=args.signals,
     )

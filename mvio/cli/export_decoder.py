@@ -6,6 +6,8 @@ from pathlib import Path
 
 from codesign.onnx_export import OPSET
 
+from ._args import add_command
+
 
 def _export(args) -> int:
     from codesign.onnx_export import export_decoder, graph_cost, quantize_onnx
@@ -35,7 +37,8 @@ def _export(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser(
+    p = add_command(
+        sub,
         "export-decoder",
         help=f"export a run's speed decoder to ONNX (opset {OPSET}), optionally int8",
         description=f"Export the speed decoder of a training run to ONNX, opset {OPSET}. A "
@@ -46,7 +49,16 @@ def register(sub) -> None:
         "writes the int8 form (per-channel symmetric weights, DequantizeLinear). Prints the "
         "MACs per update and weight bytes measured from each graph.",
     )
-    p.add_argument("--run", required=True, type=Path, help="run folder of mvio train")
-    p.add_argument("--out", required=True, type=Path, help="output .onnx file (float32)")
-    p.add_argument("--int8", type=Path, help="also write the int8-weight graph to this .onnx")
+    p.add_argument(
+        "--run", required=True, type=Path, metavar="RUN", help="run folder of mvio train"
+    )
+    p.add_argument(
+        "--out", required=True, type=Path, metavar="ONNX", help="output .onnx file (float32)"
+    )
+    p.add_argument(
+        "--int8",
+        type=Path,
+        metavar="ONNX",
+        help="also write the int8-weight graph to this .onnx (default: none)",
+    )
     p.set_defaults(func=_export)

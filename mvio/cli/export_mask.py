@@ -14,6 +14,7 @@ from mask_fab.export import (
     resolve_process,
 )
 
+from ._args import add_command
 from .check_mask import _common, _settings, _trained
 
 
@@ -32,7 +33,7 @@ def _export(args) -> int:
     print(report.text())
     if path is None:
         print(
-            "export-mask: hard rule(s) failed, no artwork written (use --force to write anyway)",
+            "mvio export-mask: hard rule(s) failed, no artwork written (--force writes it anyway)",
             file=sys.stderr,
         )
         return 1
@@ -41,7 +42,8 @@ def _export(args) -> int:
 
 
 def register(subparsers) -> None:
-    e = subparsers.add_parser(
+    e = add_command(
+        subparsers,
         "export-mask",
         help="print-ready mask artwork (SVG/PDF/GDSII) with fabrication checks",
         description="Write the four masks at true size with marks and parameters, after the "
@@ -51,13 +53,18 @@ def register(subparsers) -> None:
     src = e.add_mutually_exclusive_group(required=True)
     src.add_argument(
         "--run",
+        metavar="RUN",
         help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
         "speed RMSE",
     )
-    src.add_argument("--params", help="mask parameter TOML ([mask] table)")
-    e.add_argument("--format", choices=FORMATS, help="artwork format (default: from --out)")
-    e.add_argument("--out", required=True, help="artwork file to write")
-    e.add_argument("--title", help="free text printed in the text block")
+    src.add_argument("--params", metavar="TOML", help="mask parameter TOML ([mask] table)")
+    e.add_argument(
+        "--format", choices=FORMATS, help="artwork format (default: from the --out suffix)"
+    )
+    e.add_argument("--out", required=True, metavar="FILE", help="artwork file to write")
+    e.add_argument(
+        "--title", metavar="TEXT", help="free text printed in the text block (default: none)"
+    )
     e.add_argument("--force", action="store_true", help="write even if a hard rule fails")
     _common(e)
     e.set_defaults(func=_export)

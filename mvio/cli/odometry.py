@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-from odometry.signal_proc import STRIDE_MS
+from odometry.pipeline import OdometrySettings
+from odometry.signal_proc import STRIDE_MS, GateSettings, PreprocessSettings
+from optics.cliargs import positive_float, positive_int
+
+from ._args import add_command, renamed
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "odometry",
         help="turn a recording log into a trajectory (TUM), a speed CSV with sigma, plots, "
         "and ATE/drift when the log holds reference poses",
@@ -19,38 +24,60 @@ def register(subparsers) -> None:
     p.add_argument(
         "--run",
         required=True,
+        metavar="RUN",
         help="trained run folder, or 'analytical' for the phase decoder (Fixed Gabor mask)",
     )
-    p.add_argument("--log", required=True, help="recording log: an NPZ file or a CSV folder")
-    p.add_argument("--out", required=True, help="output folder (everything is written here)")
     p.add_argument(
-        "--rate",
+        "--log", required=True, metavar="LOG", help="recording log: an NPZ file or a CSV folder"
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="output folder (everything is written here)"
+    )
+    p.add_argument(
+        "--rate-hz",
         type=int,
         choices=sorted(STRIDE_MS),
-        default=30,
-        help="update rate of the speed estimates, Hz (default 30)",
+        default=OdometrySettings.rate_hz,
+        metavar="HZ",
+        help=f"update rate of the speed estimates, Hz, one of "
+        f"{', '.join(str(r) for r in sorted(STRIDE_MS))}",
     )
     p.add_argument(
         "--mains-hz",
-        type=float,
+        type=positive_float,
         default=None,
-        help="notch frequency, Hz (default: the log's meta mains_hz, else 60)",
+        metavar="HZ",
+        help="notch frequency, Hz (default: the log's meta mains_hz, else "
+        f"{PreprocessSettings.mains_hz:g})",
     )
     p.add_argument(
         "--static-s",
-        type=float,
+        type=positive_float,
         default=None,
-        help="seconds at rest at the start for the gyro bias (default: the log's meta "
+        metavar="S",
+        help="seconds at rest at the start for the gyro bias, s (default: the log's meta "
         "static_s, else detected from the gyro)",
     )
     p.add_argument(
-        "--max-sigma",
-        type=float,
+        "--max-sigma-m-s",
+        type=positive_float,
         default=None,
-        help="drop estimates with predicted std above this (m/s; default 0.05)",
+        metavar="V",
+        help="drop estimates with a predicted std above this, m/s (default: "
+        f"{GateSettings.max_sigma_m_s:g})",
     )
-    p.add_argument("--median", type=int, default=None, help="median filter length (odd)")
-    p.add_argument("--device", default="cpu", help="torch device for a trained decoder")
+    p.add_argument(
+        "--median",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"median filter length, estimates (odd; default: {GateSettings.median_kernel})",
+    )
+    p.add_argument(
+        "--device", default="cpu", metavar="NAME", help="torch device for a trained decoder"
+    )
+    renamed(p, "--rate", "--rate-hz")
+    renamed(p, "--max-sigma", "--max-sigma-m-s")
     p.set_defaults(func=run_odometry_command)
 
 
@@ -65,17 +92,20 @@ def load_decoder(run: str, device: str):
 def run_odometry_command(args) -> int:
     from dataclasses import replace
 
+    from odometry.logs import load_log
     from odometry.outputs import odometry_to_folder
-    from odometry.pipeline import OdometrySettings
 
-    s = OdometrySettings(rate_hz=args.rate)
-    if args.max_sigma is not None:
-        s = replace(s, gate=replace(s.gate, max_sigma_m_s=args.max_sigma))
+    # every input is checked before odometry_to_folder locks (and creates) --out
+    load_log(args.log)
+    decoder = load_decoder(args.run, args.device)
+    s = OdometrySettings(rate_hz=args.rate_hz)
+    if args.max_sigma_m_s is not None:
+        s = replace(s, gate=replace(s.gate, max_sigma_m_s=args.max_sigma_m_s))
     if args.median is not None:
         s = replace(s, gate=replace(s.gate, median_kernel=args.median))
     out = odometry_to_folder(
         args.log,
-        load_decoder(args.run, args.device),
+        decoder,
         args.out,
         s,
         mains_hz=args.mains_hz,

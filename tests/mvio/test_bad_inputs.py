@@ -59,14 +59,17 @@ def files(tmp_path_factory) -> Path:
 # name: (argv with {d} for the files folder and {o} for a fresh output path, text the message
 # must contain: the offending file or value)
 CASES = {
-    "simulate-duration-0": (["simulate", "--out", "{o}.npz", "--duration", "0"], "--duration"),
-    "simulate-duration-neg": (["simulate", "--out", "{o}.npz", "--duration", "-2"], "'-2'"),
-    "simulate-duration-nan": (["simulate", "--out", "{o}.npz", "--duration", "nan"], "'nan'"),
-    "simulate-speed-inf": (["simulate", "--out", "{o}.npz", "--speed", "inf"], "--speed"),
-    "simulate-h-nom-0": (["simulate", "--out", "{o}.npz", "--h-nom", "0"], "--h-nom"),
+    "simulate-duration-0": (
+        ["simulate", "--out", "{o}.npz", "--duration-s", "0"],
+        "argument --duration-s: must be > 0, got '0'",
+    ),
+    "simulate-duration-neg": (["simulate", "--out", "{o}.npz", "--duration-s", "-2"], "'-2'"),
+    "simulate-duration-nan": (["simulate", "--out", "{o}.npz", "--duration-s", "nan"], "'nan'"),
+    "simulate-speed-inf": (["simulate", "--out", "{o}.npz", "--speed-m-s", "inf"], "--speed-m-s"),
+    "simulate-h-nom-0": (["simulate", "--out", "{o}.npz", "--h-nom-m", "0"], "--h-nom-m"),
     "simulate-texture-scale-neg": (
-        ["simulate", "--out", "{o}.npz", "--texture-scale", "-1e-3"],
-        "--texture-scale",
+        ["simulate", "--out", "{o}.npz", "--texture-scale-m-per-px", "-1e-3"],
+        "--texture-scale-m-per-px",
     ),
     "simulate-unknown-texture": (
         ["simulate", "--out", "{o}.npz", "--texture", "no_such_texture"],
@@ -109,7 +112,7 @@ CASES = {
         "empty.csv",
     ),
     "simulate-out-is-folder": (
-        ["simulate", "--out", "{d}/a_folder", "--duration", "0.01"],
+        ["simulate", "--out", "{d}/a_folder", "--duration-s", "0.01"],
         "a_folder",
     ),
     "simulate-calibration-binary": (
@@ -138,7 +141,10 @@ CASES = {
         "--stop-after",
     ),
     "train-epochs-0": (["train", "--config", "tiny", "--out", "{o}", "--epochs", "0"], "--epochs"),
-    "train-scale-nan": (["train", "--config", "tiny", "--out", "{o}", "--scale", "nan"], "--scale"),
+    "train-size-factor-nan": (
+        ["train", "--config", "tiny", "--out", "{o}", "--size-factor", "nan"],
+        "argument --size-factor: must be finite, got 'nan'",
+    ),
     "train-no-config": (["train", "--out", "{o}"], "--config"),
     "train-resume-nothing": (["train", "--out", "{o}", "--resume"], "checkpoint.pt"),
     "train-out-is-file": (["train", "--config", "tiny", "--out", "{d}/a_file"], "a_file"),
@@ -160,7 +166,7 @@ CASES = {
         "4",
     ),
     "evaluate-rates-unknown": (
-        ["evaluate", "--run", "analytical", "--out", "{o}", "--rates", "7"],
+        ["evaluate", "--run", "analytical", "--out", "{o}", "--rates-hz", "7"],
         "7",
     ),
     "check-mask-binary": (["check-mask", "{d}/binary.toml"], "binary.toml"),
@@ -294,14 +300,25 @@ LOCKED_JOBS = {
     "ablate": ["ablate", "--config", "tiny", "--out", "{o}", "--no-progress"],
     "curve": ["curve", "--config", "tiny", "--out", "{o}", "--windows", "8", "--no-progress"],
     "evaluate": ["evaluate", "--run", "analytical", "--out", "{o}", "--no-progress"],
-    "odometry": ["odometry", "--run", "analytical", "--log", "{o}/no.npz", "--out", "{o}"],
-    "calibrate": ["calibrate", "--out", "{o}", "--scale", "tiny", "--quiet"],
+    "odometry": ["odometry", "--run", "analytical", "--log", "{log}", "--out", "{o}"],
+    "calibrate": ["calibrate", "--out", "{o}", "--scale", "tiny", "--no-progress"],
     "render": ["render", "--pose", "0,0,0,0.06", "--out", "{o}", "--spp", "32"],
     "demo": ["demo", "--out", "{o}", "--scale", "smoke", "--fresh"],
 }
 
 
+def _tiny_log(path: Path) -> Path:
+    """A valid recording log (10 ms at rest), so that odometry's inputs pass their checks."""
+    import numpy as np
+
+    from odometry.logs import RecordingLog, save_log
+
+    t = np.arange(10) * 1e-3
+    return save_log(RecordingLog(t, np.ones((10, 4)), t, np.zeros(10)), path)
+
+
 def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
+    log = _tiny_log(tmp_path / "log.npz")
     o = tmp_path / "busy"
     o.mkdir()
     # a first job's files (demo --fresh would delete this folder's content)
@@ -310,7 +327,7 @@ def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
     before = {p.name: p.read_bytes() for p in o.iterdir()}
     with lock_held_by_other_process(o) as holder:
         for job, argv in LOCKED_JOBS.items():
-            rc, _, err = run_cli([a.format(o=o) for a in argv])
+            rc, _, err = run_cli([a.format(o=o, log=log) for a in argv])
             assert rc == 2, (job, err)
             assert f"is in use by another mvio process (pid {holder.pid})" in err, (job, err)
             assert str(o) in err and "Traceback" not in err
@@ -383,7 +400,8 @@ def test_train_onto_an_existing_run_is_refused_without_a_traceback(part_run):
     [
         (["--seed", "99"], "--seed 99"),
         (["--epochs", "7"], "--epochs 7"),
-        (["--scale", "2"], "--scale 2"),
+        (["--size-factor", "2"], "--size-factor 2"),
+        (["--light", "led"], "--light led"),
         (["--config", "quick"], "--config quick"),
         (["--device", "cuda:3"], "--device cuda:3"),
         (["--seed", "99", "--epochs", "7"], "--epochs 7"),

@@ -55,8 +55,8 @@ def test_bad_curve_requests_give_a_named_error_and_write_nothing(name, tmp_path)
     out = tmp_path / "out"
     rc, _, err = run_cli(BASE + ["--out", out] + [a.format(d=tmp_path) for a in extra])
     assert rc == 2, (name, err)
-    # argparse's own refusals (a malformed list) print the usage above the message
-    assert err.splitlines()[-1].startswith("mvio curve: error: ") and "Traceback" not in err
+    # one line, argparse's own refusals (a malformed list) too: no usage block above it
+    assert err.count("\n") == 1 and err.startswith("mvio curve: error: "), err
     assert needle in err, (name, err)
     assert not out.exists()
 

@@ -138,7 +138,7 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
             "2",
             "--duration-s",
             "2",
-            "--rates",
+            "--rates-hz",
             "30",
             "--flow-resolutions",
             "8",
