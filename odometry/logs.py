@@ -30,6 +30,7 @@ increase, naming the stream, the row and the value.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -214,8 +215,9 @@ def load_log(path: str | Path) -> RecordingLog:
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: np.asarray(z[k]) for k in z.files}
-    except (OSError, ValueError) as e:
-        raise LogError(f"{src}: not a readable NPZ log: {e}") from e
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        # an empty or truncated file: numpy raises EOFError / BadZipFile, not OSError
+        raise LogError(f"{src}: not a readable NPZ log: {e or type(e).__name__}") from e
     for key, what in (
         ("t", "DAQ timestamps"),
         ("detectors", "the four detector channels"),

@@ -112,7 +112,7 @@ def _ground_texture(tex, extent):
     if n > 8192:
         raise ValueError(
             f"a tiled ground of {n}x{n} px at {ps} m/px is too large to render; "
-            "use a coarser --texture-scale or a shorter trajectory"
+            "use a coarser --texture-scale-m-per-px or a shorter trajectory"
         )
     img = mosaic.raster(-n / 2 * ps + ps / 2, -n / 2 * ps + ps / 2, n, n, ps)[::-1]
     return Texture(np.ascontiguousarray(img), ps, name=mosaic.name)

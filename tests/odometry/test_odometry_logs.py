@@ -69,3 +69,19 @@ def test_missing_channel_nan_and_time_errors(tmp_path):
         load_log(d)
     with pytest.raises(LogError, match="not found"):
         load_log(tmp_path / "nope.npz")
+
+
+def test_an_empty_or_truncated_npz_is_a_one_line_log_error(tmp_path):
+    import pytest
+
+    from odometry.logs import LogError, load_log
+
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    with pytest.raises(LogError, match=r"empty\.npz: not a readable NPZ log"):
+        load_log(empty)
+    # a zip header cut short: numpy sees a zip file and zipfile refuses it
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(b"PK\x03\x04" + b"\0" * 10)
+    with pytest.raises(LogError, match=r"cut\.npz: not a readable NPZ log"):
+        load_log(cut)
