@@ -242,13 +242,20 @@ def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path)
         assert r["provenance"][key]
 
 
-def test_an_exact_decoder_leaves_the_heading_and_the_hold(tmp_path):
-    r = dg.run_diagnose(
-        resolve_run("analytical"), tmp_path / "d", _settings(), command="t", progress=False
-    )
-    mean = r["trajectories"]["mean"]
-    assert r["trajectories"]["model"]["b"] == pytest.approx(1.0, abs=0.01)
-    assert mean["scale"]["drift_alone_pct"] < 0.5 and mean["texture"]["drift_alone_pct"] < 0.1
+def test_an_exact_decoder_leaves_the_heading_and_the_hold_indoors_and_out(tmp_path):
+    s = _settings(scenarios=("indoor", "outdoor"), duration_s=6.0)
+    r = dg.run_diagnose(resolve_run("analytical"), tmp_path / "d", s, command="t", progress=False)
+    t = r["trajectories"]
+    assert t["ids"] == ["indoor_00", "outdoor_00"]
+    assert t["model"]["b"] == pytest.approx(1.0, abs=0.01)
+    assert "attitude" in t["model"]["slopes"]  # the outdoor chassis pitches and rolls
+    mean = t["mean"]
+    # toy signals do not depend on the texture: its term is the fit's noise
+    assert mean["scale"]["drift_alone_pct"] < 0.5 and mean["texture"]["drift_alone_pct"] < 0.3
+    for rec in t["per_trajectory"]:  # per trajectory too, the shares add up
+        assert rec["terms"]["total"]["share_pct"] == pytest.approx(
+            rec["measured_drift_pct"], abs=1e-6
+        )
 
 
 # ------------------------------------------------------------------------- a trained run
