@@ -6,6 +6,8 @@ textures and poses (study functions with frozen results), and writes ``calibrati
 (read by :mod:`optics.calibration`) and ``report.md``. See docs/calibration.md.
 """
 
-from .pipeline import SCALES, CalibrationResult, CalibrationSettings, run_calibration
+from .pipeline import SCALES, CalibrationSettings
+from .result import CalibrationResult
+from .run import run_calibration
 
 __all__ = ["SCALES", "CalibrationResult", "CalibrationSettings", "run_calibration"]

@@ -16,6 +16,14 @@ import torch
 from optics.textures import builtin_texture
 from optics.trajectory import straight_run
 
+from .pipeline import (
+    DAYLIGHT_SPP_FACTOR,
+    VAL_PIXEL_M,
+    dominant_frequency,
+    draw_poses,
+    predict_optics,
+    progress_fn,
+)
 from .renders import light_config
 
 # the issue's targets (issue 15)
@@ -108,8 +116,6 @@ def spectral_metrics(
     predicted one's relative error, and the cos-sin phase of both at the rendered
     dominant frequency (the same frequency for both, so the phase error is not a
     frequency error in disguise); ``expected_hz`` (the geometric xi_g v) is reported."""
-    from .pipeline import dominant_frequency
-
     f_ren = dominant_frequency(t, ren_cos, ren_sin, min_abs_hz)["frequency_hz"]
     f_sim = dominant_frequency(t, sim_cos, sim_sin, min_abs_hz)["frequency_hz"]
     ph_ren = cos_sin_phase_deg(t, ren_cos, ren_sin, f_ren)
@@ -132,8 +138,6 @@ def noise_spread(t, s_cos, s_sin, se_cos, se_sin, min_abs_hz: float, draws: int,
     """What render noise of the given standard errors alone does to the frequency and phase
     estimates of the series (s_cos, s_sin): (relative std of the frequency, std of the phase
     in deg) over ``draws`` Gaussian draws."""
-    from .pipeline import dominant_frequency
-
     rng = np.random.default_rng(seed)
     fs, ps = [], []
     for _ in range(draws):
@@ -246,9 +250,7 @@ def validate_differential(rig, detector, light_fits: dict, progress=None) -> Dif
     errors) on the validation textures at poses drawn apart from :func:`validate`'s, and
     along a straight run over pebbles, for every light; predict them with the calibrated
     optics simulator; compare (:func:`differential_metrics`)."""
-    from .pipeline import DAYLIGHT_SPP_FACTOR, VAL_PIXEL_M, _poses, _say, predict_optics
-
-    s, spec, say = rig.settings, rig.settings.spec, _say(progress)
+    s, spec, say = rig.settings, rig.settings.spec, progress_fn(progress)
     geo, h_nom = s.geometry, s.geometry.h_nom_m
     steps = spec.diff_traj_steps
     traj = straight_run(TRAJ_SPEED_M_S, steps / TRAJ_RATE_HZ, TRAJ_RATE_HZ, h_nom, 0.4, 0.01, -0.02)
@@ -269,7 +271,7 @@ def validate_differential(rig, detector, light_fits: dict, progress=None) -> Dif
         for ti, tname in enumerate(spec.val_textures):
             tex = builtin_texture(tname, pixel_size_m=VAL_PIXEL_M)
             hs = rng.uniform(0.75, 1.25, spec.val_poses_per_texture)
-            poses = _poses(rng, hs, h_nom, yaw0=False)
+            poses = draw_poses(rng, hs, h_nom, yaw0=False)
             for i, pose in enumerate(poses):
                 m = rig.renderer.differential(cfg, tex, pose, spp, s.seed + 4100 + 100 * ti + i)
                 rec["ren_cos"].append(float(m["s_cos"]))

@@ -1,25 +1,23 @@
-"""``run_calibration``: render, fit, validate, write ``calibration.toml`` and ``report.md``.
+"""The calibration's studies: render, fit, validate (settings, the rig, predictions).
 
 The calibration is a chain of study functions, each taking explicit inputs and returning a
 frozen result (:class:`DetectorFit`, optics' :class:`~scenes.calibrate.fit.OpticsLightFit`
-per light, :class:`Validation`, the extra studies), composed by :func:`run_calibration`
-into one :class:`CalibrationResult`, which is all the report reads.
+per light, :class:`Validation`, the extra studies), composed by
+:func:`scenes.calibrate.run.run_calibration` into one
+:class:`~scenes.calibrate.result.CalibrationResult`, which is all the report reads.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from optics.calibration import Calibration, LightCalibration
 from optics.geometry import SensorGeometry
-from optics.io import lock_output_dir
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings, simulate
 from optics.textures import builtin_texture
@@ -40,9 +38,6 @@ from .model import (
     window_radius,
 )
 from .renders import AMBIENT_W_M2, LIGHTS, SKY_W_M2, RenderCache, Renderer, light_config
-
-if TYPE_CHECKING:
-    from .differential_validation import DifferentialValidation
 
 SCALES = ("tiny", "small", "full")
 
@@ -135,7 +130,6 @@ DAYLIGHT_SPP_FACTOR = 4  # daylight under the shield is the noisy case
 FIT_TEXTURE = ("fractal", 0, 2e-3)  # kernels do not depend on albedo values: only the grid
 VAL_PIXEL_M = 0.5e-3
 TRAJ_PIXEL_M = 1e-3
-SUMMARY_NAME = "summary.json"
 
 
 # ------------------------------------------------------------------ helpers
@@ -162,7 +156,9 @@ def _nominal_optics(light: str, geometry, *, idealised: bool) -> tuple[Illuminat
     return Illumination(ambient=1.0), AMBIENT_W_M2
 
 
-def _poses(rng, heights, h_nom, yaw0=True):
+def draw_poses(rng, heights, h_nom, yaw0=True):
+    """(x, y, yaw, h) poses, one per height ratio in ``heights`` (h = ratio x ``h_nom``): x, y
+    uniform in +-5 cm, yaw uniform in +-pi (0 for the first pose when ``yaw0``)."""
     out = []
     for i, hr in enumerate(heights):
         yaw = 0.0 if (i == 0 and yaw0) else float(rng.uniform(-math.pi, math.pi))
@@ -379,7 +375,8 @@ class Rig:
         return shield_optics(self.geometry, light_config("led").housing)
 
 
-def _say(progress):
+def progress_fn(progress):
+    """``progress`` (a callable taking a status line), or one that prints nothing."""
     return progress or (lambda s: None)
 
 
@@ -428,11 +425,11 @@ def fit_detector(rig: Rig, progress=None) -> DetectorFit:
     """Render the fit kernels of every light and fit the full model: the detector's (n, b)
     on the ambient kernels where the light is known exactly (when ambient is fitted), then
     each light's level and crosstalk with them fixed; else everything together."""
-    s, spec, say = rig.settings, rig.settings.spec, _say(progress)
+    s, spec, say = rig.settings, rig.settings.spec, progress_fn(progress)
     fit_poses, obs = {}, []
     for li, lt in enumerate(s.lights):
         rng = np.random.default_rng(s.seed + 17 * li)
-        poses = _poses(rng, spec.fit_heights, s.geometry.h_nom_m)
+        poses = draw_poses(rng, spec.fit_heights, s.geometry.h_nom_m)
         fit_poses[lt] = poses
         spp = spec.kernel_spp * (DAYLIGHT_SPP_FACTOR if lt == "daylight" else 1)
         say(f"kernels: {lt}, {len(poses)} poses x 4 detectors at {spp} spp")
@@ -469,7 +466,7 @@ def fit_light(rig: Rig, detector: DetectorFit, light: str, progress=None) -> Opt
     f = detector.fit
     ill0, e0 = _nominal_optics(light, rig.geometry, idealised=False)
     xt = f.crosstalk.get(light, (0.0, 0.0))[0]
-    _say(progress)(f"fitting optics' illumination for {light}")
+    progress_fn(progress)(f"fitting optics' illumination for {light}")
     return fit_optics_light(detector.fitter, light, f.exponent[0], f.blur_scale[0], ill0, e0, xt)
 
 
@@ -553,7 +550,7 @@ class Validation:
 def validate(rig: Rig, detector: DetectorFit, light_fits: dict, progress=None) -> Validation:
     """Render validation signals per light and compare the idealised simulator, the
     calibrated simulator and the full model with them."""
-    s, spec, say = rig.settings, rig.settings.spec, _say(progress)
+    s, spec, say = rig.settings, rig.settings.spec, progress_fn(progress)
     metrics, records, fr = {}, {}, []
     for li, lt in enumerate(s.lights):
         cfg = light_config(lt)
@@ -564,7 +561,7 @@ def validate(rig: Rig, detector: DetectorFit, light_fits: dict, progress=None) -
         for ti, tname in enumerate(spec.val_textures):
             tex = builtin_texture(tname, pixel_size_m=VAL_PIXEL_M)
             hs = rng.uniform(0.75, 1.25, spec.val_poses_per_texture)
-            poses = _poses(rng, hs, s.geometry.h_nom_m, yaw0=False)
+            poses = draw_poses(rng, hs, s.geometry.h_nom_m, yaw0=False)
             for i, pose in enumerate(poses):
                 m = rig.renderer.measure(cfg, tex, pose, spp, s.seed + 7 + 100 * ti + i)
                 rec["ren"].append(m["irradiance"])
@@ -615,7 +612,7 @@ def study_trajectory(
     tex = builtin_texture("pebbles-1", pixel_size_m=TRAJ_PIXEL_M)
     rate = 250.0
     traj = straight_run(0.3, spec.traj_steps / rate, rate, h_nom, 0.4, 0.01, -0.02)
-    _say(progress)(f"trajectory: {lt}, {len(traj)} steps at {spec.traj_spp} spp")
+    progress_fn(progress)(f"trajectory: {lt}, {len(traj)} steps at {spec.traj_spp} spp")
     ts = rig.renderer.trajectory(cfg, tex, traj, spec.traj_spp, s.seed + 5)
     poses = [tuple(p[1:]) for p in traj.poses]
     with torch.no_grad():
@@ -682,8 +679,10 @@ def study_gradients(
     cfg = light_config(lt)
     tex = builtin_texture("tiles-2", pixel_size_m=VAL_PIXEL_M)
     rng = np.random.default_rng(s.seed + 77)
-    poses = _poses(rng, rng.uniform(0.8, 1.2, spec.grad_poses), s.geometry.h_nom_m, yaw0=False)
-    _say(progress)(f"gradients: {lt}, {len(poses)} poses at {spec.grad_spp} x {spec.grad_passes}")
+    poses = draw_poses(rng, rng.uniform(0.8, 1.2, spec.grad_poses), s.geometry.h_nom_m, yaw0=False)
+    progress_fn(progress)(
+        f"gradients: {lt}, {len(poses)} poses at {spec.grad_spp} x {spec.grad_passes}"
+    )
     ren, se, opt, full = [], [], [], []
     for i, pose in enumerate(poses):
         r = rig.renderer.gradients(cfg, tex, pose, spec.grad_spp, s.seed + 3 + i, spec.grad_passes)
@@ -731,7 +730,7 @@ def study_recovery(rig: Rig, progress=None) -> RecoveryStudy:
     res = {}
     rng = np.random.default_rng(s.seed + 555)
     heights = (0.8, 1.2, 1.0, 0.9)[: max(1, spec.recovery_poses)]
-    poses = _poses(rng, heights, s.geometry.h_nom_m)
+    poses = draw_poses(rng, heights, s.geometry.h_nom_m)
     cases = [("angular_exponent", 2.0, s.geometry)]
     if spec.recover_side_scale:
         g2 = s.geometry.replace(
@@ -745,7 +744,7 @@ def study_recovery(rig: Rig, progress=None) -> RecoveryStudy:
             if geom is s.geometry
             else Renderer(geom, s.mask_params, rig.cache, s.variant)
         )
-        _say(progress)(f"recovery: {name} = {true}")
+        progress_fn(progress)(f"recovery: {name} = {true}")
         obs = kernel_observations(rig, "ambient", poses, spec.kernel_spp, cfg=cfg, renderer=rend)
         f = KernelFitter(rig.geometry, {"ambient": rig.weight_model(cfg)}, obs).fit(crosstalk=False)
         res[name] = {
@@ -777,7 +776,9 @@ def study_terrain(rig: Rig, detector: DetectorFit, progress=None) -> TerrainStud
     lt = s.study_light
     tex = builtin_texture("gravel", pixel_size_m=VAL_PIXEL_M)
     rng = np.random.default_rng(s.seed + 999)
-    poses = _poses(rng, rng.uniform(0.9, 1.1, spec.terrain_poses), s.geometry.h_nom_m, yaw0=False)
+    poses = draw_poses(
+        rng, rng.uniform(0.9, 1.1, spec.terrain_poses), s.geometry.h_nom_m, yaw0=False
+    )
     ext = (-0.25, 0.25, -0.25, 0.25)
     cases = [("planar", 0.0, light_config(lt))]
     for a in spec.terrain_amplitudes_m:
@@ -788,7 +789,7 @@ def study_terrain(rig: Rig, detector: DetectorFit, progress=None) -> TerrainStud
     for t in spec.tilts_rad:
         cases.append(("pitch", t, light_config(lt, pitch_rad=t)))
         cases.append(("roll", t, light_config(lt, roll_rad=t)))
-    _say(progress)(f"terrain and tilt: {len(cases)} cases x {len(poses)} poses")
+    progress_fn(progress)(f"terrain and tilt: {len(cases)} cases x {len(poses)} poses")
     with torch.no_grad():
         pred = np.stack([predict_full(rig, detector, p, tex, lt).numpy() for p in poses])
     rows = []
@@ -853,165 +854,3 @@ def make_calibration(
         source=f"mvio calibrate --scale {settings.scale} (seed {settings.seed})",
         fast_resolution=settings.fast_resolution,
     )
-
-
-@dataclass(frozen=True)
-class CalibrationResult:
-    """Everything :func:`run_calibration` produced.
-
-    Attributes:
-        settings: what was run.
-        detector: the full model's fit. light_fits: light -> optics' fitted light.
-        validation: signals on textures and poses not in the fit.
-        differential: s_cos, s_sin rendered directly against the optics simulator
-            (:func:`~scenes.calibrate.differential_validation.validate_differential`).
-        trajectory, gradients, recovery, terrain: the extra studies (None without extras).
-        calibration: what ``calibration.toml`` holds; calibration_path: that file.
-        report_path: ``report.md``; summary_path: ``summary.json`` (written last);
-        figures: name -> PNG path.
-        renders: {"rendered": n, "cached": n, "render_seconds": s}. seconds: wall time.
-    """
-
-    settings: CalibrationSettings
-    detector: DetectorFit
-    light_fits: dict
-    validation: Validation
-    differential: DifferentialValidation
-    trajectory: TrajectoryStudy | None
-    gradients: GradientStudy | None
-    recovery: RecoveryStudy | None
-    terrain: TerrainStudy | None
-    calibration: Calibration
-    calibration_path: Path
-    renders: dict
-    seconds: float
-    report_path: Path | None = None
-    summary_path: Path | None = None
-    figures: dict = field(default_factory=dict)
-
-    @property
-    def parameters(self) -> dict:
-        """name -> (value, standard error) of every fitted parameter (those in :attr:`held`
-        are not: they were not fitted)."""
-        f = self.detector.fit
-        a = self.settings.geometry.photodiode_side_m
-        params = {}
-        if not f.fixed.get("exponent", False):
-            params["directional_exponent"] = f.exponent
-        if not f.fixed.get("blur", False):
-            params["blur_scale"] = f.blur_scale
-            params["photodiode_side_m"] = (f.blur_scale[0] * a, f.blur_scale[1] * a)
-        for lt, v in f.gamma.items():
-            params[f"light_level_{lt}"] = v
-        for lt, v in f.crosstalk.items():
-            params[f"crosstalk_scale_{lt}"] = v
-        for lt, of in self.light_fits.items():
-            params[f"reference_irradiance_w_m2_{lt}"] = (
-                of.e_ref,
-                of.stderr.get("reference_irradiance_w_m2", 0.0),
-            )
-        return params
-
-    @property
-    def held(self) -> dict:
-        """name -> value of the detector parameters held at the design's values (the
-        settings' ``fit_exponent`` / ``fit_blur`` off)."""
-        f = self.detector.fit
-        out = {}
-        if f.fixed.get("exponent", False):
-            out["directional_exponent"] = float(f.exponent[0])
-        if f.fixed.get("blur", False):
-            out["blur_scale"] = float(f.blur_scale[0])
-            out["photodiode_side_m"] = float(
-                f.blur_scale[0] * self.settings.geometry.photodiode_side_m
-            )
-        return out
-
-    @property
-    def kernels(self) -> dict:
-        """light -> kernel relative RMS before, after (optics), after (full), noise floor."""
-        d = self.detector
-        return {
-            lt: {
-                "before": d.kernel_before[lt],
-                "after_full": d.fit.kernel_rel_rms[lt],
-                "after_optics": self.light_fits[lt].kernel_rel_rms,
-                "noise": d.fit.kernel_noise_rel[lt],
-            }
-            for lt in d.fitter.lights
-        }
-
-
-def run_calibration(settings: CalibrationSettings, progress=None) -> CalibrationResult:
-    """Render a calibration set, fit the simulator, validate it, write the report.
-
-    The studies in order, each taking what it needs and returning a frozen result:
-    :func:`fit_detector` -> :func:`fit_light` per light -> :func:`validate` ->
-    :func:`~scenes.calibrate.differential_validation.validate_differential` -> (extras)
-    :func:`study_trajectory`, :func:`study_gradients`, :func:`study_recovery`,
-    :func:`study_terrain` -> :func:`make_calibration`; then ``calibration.toml`` and the
-    report (:func:`~scenes.calibrate.report.write_report`, which reads the result only),
-    and last ``summary.json`` (:func:`~scenes.calibrate.report.write_summary`).
-    ``progress``: a callable taking a status line (e.g. ``print``), or None.
-    """
-    s = settings
-    with lock_output_dir(s.out_dir):
-        return _run_calibration_locked(s, progress)
-
-
-def _run_calibration_locked(s: CalibrationSettings, progress) -> CalibrationResult:
-    from ..variant import set_variant
-    from .differential_validation import validate_differential
-    from .report import write_report, write_summary
-
-    t0 = time.perf_counter()
-    s.out_dir.mkdir(parents=True, exist_ok=True)
-    # summary.json marks a finished run: a previous run's must not outlive this one's start
-    (s.out_dir / SUMMARY_NAME).unlink(missing_ok=True)
-    rig = Rig.build(s)
-    set_variant(s.variant)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small tensors: one thread is faster, and the cores are shared
-    try:
-        detector = fit_detector(rig, progress)
-        light_fits = {lt: fit_light(rig, detector, lt, progress) for lt in s.lights}
-        validation = validate(rig, detector, light_fits, progress)
-        differential = validate_differential(rig, detector, light_fits, progress)
-        traj = grads = recovery = terrain = None
-        if s.extras:
-            traj = study_trajectory(rig, detector, light_fits, progress)
-            grads = study_gradients(rig, detector, light_fits, progress)
-            recovery = study_recovery(rig, progress)
-            terrain = study_terrain(rig, detector, progress)
-    finally:
-        torch.set_num_threads(threads)
-    cal = make_calibration(s, detector, light_fits, validation)
-    cal_path = cal.save(s.out_dir / "calibration.toml")
-    result = CalibrationResult(
-        settings=s,
-        detector=detector,
-        light_fits=light_fits,
-        validation=validation,
-        differential=differential,
-        trajectory=traj,
-        gradients=grads,
-        recovery=recovery,
-        terrain=terrain,
-        calibration=cal,
-        calibration_path=cal_path,
-        renders={
-            "rendered": rig.cache.misses,
-            "cached": rig.cache.hits,
-            "render_seconds": rig.cache.seconds,
-        },
-        seconds=0.0,
-    )
-    figures, report_path = write_report(result)
-    result = replace(
-        result,
-        figures=figures,
-        report_path=report_path,
-        seconds=time.perf_counter() - t0,
-    )
-    # last: a summary.json beside report.md means the run finished
-    return replace(result, summary_path=write_summary(result))

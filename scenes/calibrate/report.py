@@ -1,5 +1,5 @@
 """``report.md`` and its PNG figures for a calibration run: they read the frozen
-:class:`~scenes.calibrate.pipeline.CalibrationResult` only."""
+:class:`~scenes.calibrate.result.CalibrationResult` only."""
 
 from __future__ import annotations
 
@@ -12,15 +12,10 @@ import numpy as np
 from optics.geometry import DETECTOR_NAMES
 from optics.io import atomic_write_text, dumps_toml, save_figure_atomic
 
-from .pipeline import (
-    SUMMARY_NAME,
-    CalibrationResult,
-    DetectorFit,
-    TerrainStudy,
-    TrajectoryStudy,
-    Validation,
-)
+from .pipeline import DetectorFit, TerrainStudy, TrajectoryStudy, Validation
+from .result import CalibrationResult
 
+SUMMARY_NAME = "summary.json"
 SUMMARY_SCHEMA = "mvio-calibration-summary/1"
 
 
