@@ -58,7 +58,7 @@ import numpy as np
 
 from optics.io import derive_seed
 
-from .render import EPS_OFFSET, _Frame, _Tracer, cdf_segment, crosstalk_sampling
+from .render import EPS_OFFSET, Frame, Tracer, cdf_segment, crosstalk_sampling
 from .scene import Pose, SensorScene, led_frame
 
 N_BATCHES = 16  # independent scrambles per measurement (the standard error's sample)
@@ -185,7 +185,7 @@ def _setup(scene: SensorScene) -> _Setup:
         return got
     import mitsuba as mi
 
-    from .scene import _cdf_rows_cols
+    from .scene import cdf_rows_cols
 
     cfg = scene.config
     hs = cfg.housing
@@ -205,7 +205,7 @@ def _setup(scene: SensorScene) -> _Setup:
     w = np.maximum(w, FILM_FLOOR * w.max(axis=(1, 2), keepdims=True))
     # the - detector samples in mirrored coordinates (image rows flipped): the same
     # density, but a quasi-random point lands on the mirror image of the + detector's
-    row_cdf, col_cdf, pmf = _cdf_rows_cols(np.concatenate([w, w[:, ::-1]]))
+    row_cdf, col_cdf, pmf = cdf_rows_cols(np.concatenate([w, w[:, ::-1]]))
     c, _n, e1, e2 = led_frame(cfg)
     mir = np.array([1.0, -1.0, 1.0])
     sign = [1.0 if np.allclose(mir * e, e) else -1.0 for e in (e1, e2)]
@@ -225,7 +225,7 @@ def _setup(scene: SensorScene) -> _Setup:
 
 
 # ---------------------------------------------------------------------- the tracer
-class _PairTracer(_Tracer):
+class _PairTracer(Tracer):
     """The tracer of :mod:`scenes.render` with shield-aware, mirror-equivariant light
     sampling: ``sigma`` = -1 (the - detector's path) mirrors every sampled y component in
     the sensor frame (sky azimuth, LED point), +1 leaves it."""
@@ -295,7 +295,7 @@ class _PairTracer(_Tracer):
         return dr.select(vis, math.pi * self.sky_radiance(d) * tr / denom, 0.0)
 
 
-def _sample_film(setup: _Setup, tr: _Tracer, j, u_r, u_c, sigma: float):
+def _sample_film(setup: _Setup, tr: Tracer, j, u_r, u_c, sigma: float):
     """A point (sensor x, y) on film j drawn like its importance map, by inversion that
     reuses the remainder of each discrete choice as the position inside the cell; sigma =
     -1 inverts the mirrored map and mirrors the point back (the same density)."""
@@ -321,7 +321,7 @@ def _sample_film(setup: _Setup, tr: _Tracer, j, u_r, u_c, sigma: float):
     return px - 0.5 * tr.w + (mi.Float(col) + fc) * cell, py + sigma * ly
 
 
-def _film_pdf(setup: _Setup, tr: _Tracer, k, q, d, sigma: float):
+def _film_pdf(setup: _Setup, tr: Tracer, k, q, d, sigma: float):
     """Solid-angle pdf of direction d from q under detector k's film strategies (the
     windows are disjoint: only the one d crosses contributes); sigma = -1: the mirrored
     maps' own float32 cell probabilities."""
@@ -485,7 +485,7 @@ def measure_differential(
     t0 = time.perf_counter()
     points, n_batch, per_launch = plan(spp, batches)
     setup = _setup(scene)
-    frame = _Frame(*scene.pose_transform(pose))
+    frame = Frame(*scene.pose_transform(pose))
     lanes = 2 * per_launch * points
     sub = min(SUB_BLOCK, points)
     s64 = derive_seed("differential", seed, bits=64) % (1 << 62)

@@ -60,7 +60,7 @@ def _rng(n: int, seed: int):
 
 
 # ---------------------------------------------------------------- Dr.Jit helpers
-class _Frame:
+class Frame:
     """Opaque sensor->world rigid transform (rotation R, translation t)."""
 
     def __init__(self, rot: np.ndarray, t: np.ndarray):
@@ -103,10 +103,10 @@ class _Frame:
         return mi.Point3f(self.to_sensor_v(d))
 
 
-class _Tracer:
+class Tracer:
     """Radiance along rays of the sensor frame (one scene, one pose)."""
 
-    def __init__(self, scene: SensorScene, frame: _Frame):
+    def __init__(self, scene: SensorScene, frame: Frame):
         import drjit as dr
         import mitsuba as mi
 
@@ -377,7 +377,7 @@ def crosstalk_sampling(scene: SensorScene) -> np.ndarray:
     return prob
 
 
-def cdf_segment(tr: _Tracer, cdf, base, u, m: int):
+def cdf_segment(tr: Tracer, cdf, base, u, m: int):
     """First index i in [0, m) with cdf[base + i] > u: the segment of a piecewise-constant
     CDF (m ascending values from ``base``, the last 1) that u falls in, by a branch-free
     binary search of ceil(log2 m) gathers per lane."""
@@ -393,15 +393,15 @@ def cdf_segment(tr: _Tracer, cdf, base, u, m: int):
     return lo
 
 
-def _sample_film(tr: _Tracer, k, rng):
+def _sample_film(tr: Tracer, k, rng):
     """Points on film k, distributed like its importance map; area pdf."""
     dr, mi = tr.dr, tr.mi
     s = tr.s
-    m = s._imp_m
+    m = s.importance_cells
     u_r, u_c = rng.next_float32(), rng.next_float32()
-    row = cdf_segment(tr, s._row_cdf, k * m, u_r, m)
-    col = cdf_segment(tr, s._col_cdf, (k * m + row) * m, u_c, m)
-    pmf = dr.gather(mi.Float, s._cell_pmf, (k * m + row) * m + col)
+    row = cdf_segment(tr, s.importance_row_cdf, k * m, u_r, m)
+    col = cdf_segment(tr, s.importance_col_cdf, (k * m + row) * m, u_c, m)
+    pmf = dr.gather(mi.Float, s.importance_cell_pmf, (k * m + row) * m + col)
     cell = tr.w / m
     jx, jy = rng.next_float32(), rng.next_float32()
     px = dr.gather(mi.Float, mi.Float(tr.pxy[:, 0].astype(np.float32)), k)
@@ -411,11 +411,11 @@ def _sample_film(tr: _Tracer, k, rng):
     return x, y, pmf / (cell * cell)
 
 
-def _film_pdf(tr: _Tracer, k, q, d):
+def _film_pdf(tr: Tracer, k, q, d):
     """Solid-angle pdf of direction d from q under the strategy of film k's map."""
     dr, mi = tr.dr, tr.mi
     s = tr.s
-    m = s._imp_m
+    m = s.importance_cells
     tz = (-tr.f - q.z) / d.z
     x, y = q.x + tz * d.x, q.y + tz * d.y
     px = dr.gather(mi.Float, mi.Float(tr.pxy[:, 0].astype(np.float32)), k)
@@ -425,19 +425,19 @@ def _film_pdf(tr: _Tracer, k, q, d):
     inside = (tz > 0) & (dr.abs(lx) < hw) & (dr.abs(ly) < hw)
     col = mi.UInt32(dr.clip(dr.floor((lx + hw) / tr.w * m), 0, m - 1))
     row = mi.UInt32(dr.clip(dr.floor((hw - ly) / tr.w * m), 0, m - 1))
-    pmf = dr.gather(mi.Float, s._cell_pmf, (k * m + row) * m + col, inside)
+    pmf = dr.gather(mi.Float, s.importance_cell_pmf, (k * m + row) * m + col, inside)
     cell = tr.w / m
     dist2 = tz * tz * dr.squared_norm(d)
     cos_m = dr.abs(d.z) / dr.norm(d)
     return dr.select(inside, pmf / (cell * cell) * dist2 / cos_m, 0.0)
 
 
-def _detector_values(scene: SensorScene, frame: _Frame, det, n_lanes: int, seed: int):
+def _detector_values(scene: SensorScene, frame: Frame, det, n_lanes: int, seed: int):
     """Per-sample estimates of E_k (W/m^2) for lanes of detectors ``det``; film id crossed."""
     import drjit as dr
     import mitsuba as mi
 
-    tr = _Tracer(scene, frame)
+    tr = Tracer(scene, frame)
     cfg = scene.config
     nexp = float(cfg.angular_exponent)
     rng = _rng(n_lanes, seed)
@@ -548,7 +548,7 @@ def measure(scene: SensorScene, pose: Pose, spp: int = 65536, seed: int = 0) -> 
 
     t0 = time.perf_counter()
     per, passes = _plan(spp)
-    frame = _Frame(*scene.pose_transform(pose))
+    frame = Frame(*scene.pose_transform(pose))
     blocks, by_film = [], np.zeros((4, 5))
     n = 4 * per
     for p in range(passes):
@@ -627,8 +627,8 @@ def render_views(
     import drjit as dr
     import mitsuba as mi
 
-    frame = _Frame(*scene.pose_transform(pose))
-    tr = _Tracer(scene, frame)
+    frame = Frame(*scene.pose_transform(pose))
+    tr = Tracer(scene, frame)
     r = int(resolution)
     n = 4 * r * r * spp
     idx = dr.arange(mi.UInt32, n)
@@ -698,7 +698,7 @@ def response_kernel(
 
     if detector not in range(4):
         raise ValueError(f"detector must be 0..3, got {detector!r}")
-    frame = _Frame(*scene.pose_transform(pose))
+    frame = Frame(*scene.pose_transform(pose))
     per = min(SAMPLES_PER_PASS, max(1024, spp))
     passes = max(1, math.ceil(spp / per))
     acc = np.zeros(scene.texture_shape[0] * scene.texture_shape[1])
@@ -732,7 +732,7 @@ def detector_passes(
     """(passes,) irradiance of one detector, W/m^2, with exactly the samples that
     :func:`film_gradient` and :func:`mask_parameter_gradients` use for the same arguments
     (for finite differences with the same seed)."""
-    frame = _Frame(*scene.pose_transform(pose))
+    frame = Frame(*scene.pose_transform(pose))
     out = []
     for p in range(passes):
         e, _, _ = _backward_pass(
@@ -755,7 +755,7 @@ def film_gradient(
     dE/dT is the derivative of detector ``detector``'s irradiance (W/m^2) with respect to
     the film transmittance pixels (all four films, image orientation), by reverse mode.
     """
-    frame = _Frame(*scene.pose_transform(pose))
+    frame = Frame(*scene.pose_transform(pose))
     n = scene.mask_resolution
     grads, es = [], []
     for p in range(passes):

@@ -242,7 +242,7 @@ def _mask_summary(mask: Mask) -> dict:
     return d
 
 
-def _cdf_rows_cols(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cdf_rows_cols(pmf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Row-marginal and column-conditional CDFs of (4, m, m) cell weights, float32.
 
     Returns (row_cdf (4, m), col_cdf (4, m, m), cell_pmf (4, m, m)), the pmf being the one the
@@ -363,7 +363,13 @@ class SensorScene:
         self.film_texels = mi.Float(img.astype(np.float32).ravel())
 
     def _build_importance(self, image: np.ndarray) -> None:
-        """Film-sampling density: cells of the initial mask image, floored (fixed hereafter)."""
+        """Film-sampling density: cells of the initial mask image, floored (fixed hereafter).
+
+        Sets ``importance_cells`` (m, cells per film side), ``importance_pmf`` ((4, m, m)
+        numpy) and what the renderer samples (:func:`scenes.render.cdf_segment`), as flat
+        Dr.Jit arrays: ``importance_row_cdf`` (4 m), ``importance_col_cdf`` and
+        ``importance_cell_pmf`` (4 m m each), row-major per film (:func:`cdf_rows_cols`).
+        """
         import mitsuba as mi
 
         n = image.shape[-1]
@@ -372,12 +378,12 @@ class SensorScene:
         w = image[:, idx][:, :, idx]
         peak = max(float(w.max()), 1e-12)
         w = np.maximum(w, self.config.importance_floor * peak)
-        row_cdf, col_cdf, pmf = _cdf_rows_cols(w)
-        self._imp_m = m
+        row_cdf, col_cdf, pmf = cdf_rows_cols(w)
+        self.importance_cells = m
         self.importance_pmf = pmf
-        self._row_cdf = mi.Float(row_cdf.ravel())
-        self._col_cdf = mi.Float(col_cdf.ravel())
-        self._cell_pmf = mi.Float(pmf.astype(np.float32).ravel())
+        self.importance_row_cdf = mi.Float(row_cdf.ravel())
+        self.importance_col_cdf = mi.Float(col_cdf.ravel())
+        self.importance_cell_pmf = mi.Float(pmf.astype(np.float32).ravel())
 
     # -------------------------------------------------------------- texture
     def set_texture(self, texture: Texture) -> None:
