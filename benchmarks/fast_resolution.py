@@ -11,20 +11,14 @@ The table backs ``optics.simulator.MIN_SAMPLES_PER_CYCLE`` (docs/optics.md).
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "optics"))
-
-from test_simulator_paths import NO_EL, curvy_run  # noqa: E402
-
-import optics.simulator  # noqa: E402
-from optics import Mask, SensorGeometry  # noqa: E402
-from optics.masks import MaskParams  # noqa: E402
-from optics.simulator import OpticsSettings, simulate  # noqa: E402
-from optics.textures import builtin_texture  # noqa: E402
+import optics.simulator
+from optics import Mask, SensorGeometry
+from optics.crosscheck import NO_ELECTRONICS, curvy_run
+from optics.masks import MaskParams
+from optics.simulator import OpticsSettings, simulate
+from optics.textures import builtin_texture
 
 XI0 = (3.0, 6.0, 9.0, 12.0, 15.9)
 RES = (16, 24, 32, 48, 64, 96)
@@ -34,7 +28,12 @@ TEXTURES = ("gravel", "brick", "grass")
 def diff(mask, tex, geo, poses, n):
     with torch.no_grad():
         r = simulate(
-            poses, tex, mask, geo, optics=OpticsSettings(fast_resolution=n), electronics=NO_EL
+            poses,
+            tex,
+            mask,
+            geo,
+            optics=OpticsSettings(fast_resolution=n),
+            electronics=NO_ELECTRONICS,
         )
     return torch.cat([r.s_cos - r.s_cos.mean(), r.s_sin - r.s_sin.mean()], -1)
 

@@ -10,18 +10,12 @@ height vibration (the same run the tests use).
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "optics"))
-
-from test_simulator_paths import NO_EL, _jacobian, curvy_run, rel_rms  # noqa: E402
-
-from optics import Mask, SensorGeometry  # noqa: E402
-from optics.simulator import simulate  # noqa: E402
-from optics.textures import builtin_texture  # noqa: E402
+from optics import Mask, SensorGeometry
+from optics.crosscheck import NO_ELECTRONICS, curvy_run, mask_jacobian, rel_rms
+from optics.simulator import simulate
+from optics.textures import builtin_texture
 
 
 def main() -> None:
@@ -34,13 +28,13 @@ def main() -> None:
     for name in ("gravel", "brick", "grass", "fractal", "pebbles", "white"):
         tex = builtin_texture(name)
         with torch.no_grad():
-            f = simulate(poses, tex, Mask(), geo, electronics=NO_EL)
-            r = simulate(poses, tex, Mask(), geo, electronics=NO_EL, path="reference")
+            f = simulate(poses, tex, Mask(), geo, electronics=NO_ELECTRONICS)
+            r = simulate(poses, tex, Mask(), geo, electronics=NO_ELECTRONICS, path="reference")
         a = torch.cat([f.s_cos - f.s_cos.mean(), f.s_sin - f.s_sin.mean()], -1)
         b = torch.cat([r.s_cos - r.s_cos.mean(), r.s_sin - r.s_sin.mean()], -1)
         corr = float(torch.corrcoef(torch.stack([a[0], b[0]]))[0, 1])
-        jf = _jacobian("fast", poses[:150], tex, geo)
-        jr = _jacobian("reference", poses[:150], tex, geo)
+        jf = mask_jacobian("fast", poses[:150], tex, geo)
+        jr = mask_jacobian("reference", poses[:150], tex, geo)
         cos = torch.nn.functional.cosine_similarity(jf, jr, dim=1)
         print(
             f"{name:10s} {rel_rms(f.optical, r.optical):9.4f} {rel_rms(a, b):10.4f} "

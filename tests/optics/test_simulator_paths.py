@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from optics.crosscheck import NO_ELECTRONICS, curvy_run, mask_jacobian, rel_rms
 from optics.geometry import SensorGeometry
 from optics.masks import Mask, MaskParams
 from optics.simulator import (
@@ -17,24 +18,6 @@ from optics.simulator import (
 )
 from optics.textures import builtin_texture
 
-NO_EL = Electronics(enabled=False, gain_v=1.0)
-
-
-def curvy_run(n=300, h_nom=0.06, seed=0):
-    """Accelerating, turning run with height vibration (exercises yaw, scale and parallax)."""
-    g = torch.Generator().manual_seed(seed)
-    t = torch.arange(n, dtype=torch.float64) / 1000
-    v = 0.25 + 0.4 * t + 0.02 * torch.rand(1, generator=g, dtype=torch.float64)
-    yaw = 0.3 + 0.8 * t
-    x = torch.cumsum(v * torch.cos(yaw), 0) / 1000
-    y = torch.cumsum(v * torch.sin(yaw), 0) / 1000
-    h = h_nom * (1 + 0.15 * torch.sin(2 * torch.pi * 9 * t))
-    return torch.stack([t, x, y, yaw, h], -1)
-
-
-def rel_rms(a, b):
-    return float(((a - b).pow(2).mean() / b.pow(2).mean()).sqrt())
-
 
 @pytest.mark.parametrize("texture", ["gravel", "fractal", "brick"])
 def test_fast_matches_reference_signals(texture):
@@ -43,8 +26,8 @@ def test_fast_matches_reference_signals(texture):
     poses = curvy_run()
     m = Mask()
     with torch.no_grad():
-        fast = simulate(poses, tex, m, geo, electronics=NO_EL)
-        ref = simulate(poses, tex, m, geo, electronics=NO_EL, path="reference")
+        fast = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS)
+        ref = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS, path="reference")
     # the four detector signals: <= 1 %
     assert rel_rms(fast.optical, ref.optical) <= 0.01
     # differential signals, mean removed (the part the decoder sees): <= 2 %
@@ -54,50 +37,13 @@ def test_fast_matches_reference_signals(texture):
         assert float(torch.corrcoef(torch.stack([a[0], b[0]]))[0, 1]) >= 0.999
 
 
-def _jacobian(
-    path,
-    poses,
-    tex,
-    geo,
-    params=MaskParams(xi0=6.5, sigma=1.2, alpha=0.8),
-    optics=OpticsSettings(),
-    illumination=Illumination(),
-):
-    """(3, 2T): d(s_cos, s_sin)/d(raw xi0, sigma, alpha), by forward-mode products."""
-    base = Mask(params)
-    raws = tuple(p.detach().clone() for p in (base.raw_xi0, base.raw_sigma, base.raw_alpha))
-
-    def fn(rx, rs, ra):
-        m = Mask(params)
-        for name, v in (("raw_xi0", rx), ("raw_sigma", rs), ("raw_alpha", ra)):
-            delattr(m, name)
-            setattr(m, name, v)
-        r = simulate(
-            poses,
-            tex,
-            m,
-            geo,
-            electronics=NO_EL,
-            path=path,
-            optics=optics,
-            illumination=illumination,
-        )
-        return torch.cat([r.s_cos[0], r.s_sin[0]])
-
-    rows = []
-    for i in range(3):
-        v = tuple(torch.tensor(float(i == j), dtype=torch.float64) for j in range(3))
-        rows.append(torch.autograd.functional.jvp(fn, raws, v)[1])
-    return torch.stack(rows)
-
-
 def test_fast_matches_reference_gradients():
     """Every column of the Jacobian of the differential signals w.r.t. (xi0, sigma, alpha)."""
     geo = SensorGeometry()
     tex = builtin_texture("gravel")
     poses = curvy_run(200)
-    jf = _jacobian("fast", poses, tex, geo)
-    jr = _jacobian("reference", poses, tex, geo)
+    jf = mask_jacobian("fast", poses, tex, geo)
+    jr = mask_jacobian("reference", poses, tex, geo)
     cos = torch.nn.functional.cosine_similarity(jf, jr, dim=1)
     assert float(cos.min()) >= 0.999, cos
     ratio = jf.norm(dim=1) / jr.norm(dim=1)
@@ -133,11 +79,11 @@ def test_fast_matches_reference_with_the_housing(optics, illumination):
     tex = builtin_texture("gravel")
     poses = curvy_run(40)
     m = Mask(MaskParams(xi0=6.5, sigma=1.2, alpha=0.8))
-    kw = dict(electronics=NO_EL, optics=optics, illumination=illumination)
+    kw = dict(electronics=NO_ELECTRONICS, optics=optics, illumination=illumination)
     with torch.no_grad():
         fast = simulate(poses, tex, m, geo, **kw)
         ref = simulate(poses, tex, m, geo, path="reference", **kw)
-        plain = simulate(poses, tex, m, geo, electronics=NO_EL, illumination=illumination)
+        plain = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS, illumination=illumination)
     assert rel_rms(fast.optical, ref.optical) <= 0.01
     # differential signals: 2.5 % (measured 1.0-2.0 %; the shadow's kinks on the coarser grid)
     for a, b in ((fast.s_cos, ref.s_cos), (fast.s_sin, ref.s_sin)):
@@ -150,8 +96,8 @@ def test_fast_matches_reference_gradients_with_the_housing():
     geo = SensorGeometry()
     tex = builtin_texture("gravel")
     poses = curvy_run(40)
-    jf = _jacobian("fast", poses, tex, geo, optics=XT, illumination=SKY)
-    jr = _jacobian("reference", poses, tex, geo, optics=XT, illumination=SKY)
+    jf = mask_jacobian("fast", poses, tex, geo, optics=XT, illumination=SKY)
+    jr = mask_jacobian("reference", poses, tex, geo, optics=XT, illumination=SKY)
     cos = torch.nn.functional.cosine_similarity(jf, jr, dim=1)
     assert float(cos.min()) >= 0.999, cos
 
@@ -163,8 +109,8 @@ def test_freeform_fast_matches_reference():
     m = Mask.freeform(8, seed=3)
     with torch.no_grad():
         m.raw_pixels.mul_(20.0)  # strong per-pixel contrast
-        fast = simulate(poses, tex, m, geo, electronics=NO_EL)
-        ref = simulate(poses, tex, m, geo, electronics=NO_EL, path="reference")
+        fast = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS)
+        ref = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS, path="reference")
     assert rel_rms(fast.optical, ref.optical) <= 0.01
     a, b = fast.s_cos - fast.s_cos.mean(), ref.s_cos - ref.s_cos.mean()
     assert rel_rms(a, b) <= 0.03
@@ -182,7 +128,7 @@ def test_reference_gradcheck_float64_small_view():
         for name, v in (("raw_xi0", rx), ("raw_sigma", rs), ("raw_alpha", ra)):
             delattr(m, name)  # replace the parameter by the gradcheck input itself
             setattr(m, name, v)
-        r = simulate(poses, tex, m, geo, optics=opt, electronics=NO_EL, path="reference")
+        r = simulate(poses, tex, m, geo, optics=opt, electronics=NO_ELECTRONICS, path="reference")
         return r.optical
 
     inputs = tuple(
@@ -201,7 +147,7 @@ def test_fast_gradient_matches_central_differences():
     opt = OpticsSettings(precision="float64")  # a finite difference needs the precision
 
     def loss(m):
-        r = simulate(poses, tex, m, geo, electronics=NO_EL, optics=opt)
+        r = simulate(poses, tex, m, geo, electronics=NO_ELECTRONICS, optics=opt)
         return (r.s_cos * torch.linspace(-1, 1, 120, dtype=torch.float64)).sum() + r.s_sin.sum()
 
     m = Mask(params)

@@ -10,11 +10,11 @@ import warnings
 
 import pytest
 import torch
-from test_simulator_paths import NO_EL, curvy_run
 
 import optics.fast
 import optics.simulator as sim
 from optics import Mask, SensorGeometry
+from optics.crosscheck import NO_ELECTRONICS, curvy_run
 from optics.masks import MaskParams
 from optics.simulator import OpticsSettings, SamplingWarning, SettingsError, simulate
 from optics.textures import builtin_texture
@@ -29,7 +29,7 @@ def _diff(xi0: float, n: int) -> torch.Tensor:
             mask,
             SensorGeometry(),
             optics=OpticsSettings(fast_resolution=n),
-            electronics=NO_EL,
+            electronics=NO_ELECTRONICS,
         )
     return torch.cat([r.s_cos - r.s_cos.mean(), r.s_sin - r.s_sin.mean()], -1)
 
