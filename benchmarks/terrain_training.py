@@ -35,14 +35,13 @@ from codesign.config import load_config
 from codesign.stats import mean_std, paired_delta_rmse_ci, paired_t_ci
 from codesign.train import (
     CHECKPOINT,
-    _seed,
     build_mask,
     load_trained_model,
     make_split_data,
     predict_split,
     train,
 )
-from optics.io import atomic_write_text
+from optics.io import atomic_write_text, derive_seed
 
 GROUNDS = ("flat", "undulating")
 
@@ -56,7 +55,8 @@ def prepared_sets(cfg, ds) -> dict:
 def test_errors(model, cfg, ds, prepared, seed: int) -> np.ndarray:
     """(N,) speed errors on a test set, with the noise draws ``train.evaluate`` makes."""
     sd = make_split_data(ds.windows["test"], model.mask, cfg, prepared["test"])
-    pred, _ = predict_split(model, sd, "cpu", seed=_seed(seed, 0, "eval"))
+    # the seed train.evaluate draws its noise from (rank 0)
+    pred, _ = predict_split(model, sd, "cpu", seed=derive_seed(seed, 0, "eval"))
     return pred - sd.windows.target.numpy()
 
 

@@ -171,7 +171,7 @@ class Texture(Ground):
         # y = (h/2 - r - 0.5) ps)
         col = xs / self.pixel_size_m + w / 2 - 0.5
         row = h / 2 - 0.5 - ys / self.pixel_size_m
-        return _bilinear_wrap(img, row, col)
+        return bilinear_wrap(img, row, col)
 
     def with_pixel_size(self, pixel_size_m: float) -> Texture:
         return Texture(self.image, pixel_size_m, self.name, self.label)
@@ -230,7 +230,7 @@ class TileMosaic(Ground):
         return out
 
 
-def _bilinear_wrap(img: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+def bilinear_wrap(img: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
     """(len(row), len(col)) bilinear samples of a periodic image at the pixel-centre
     coordinates row x col (a regular, axis-aligned grid): separable, rows then columns.
     Equal to ``ndimage.map_coordinates(img, meshgrid(row, col), order=1, mode="grid-wrap")``

@@ -123,7 +123,7 @@ def test_separable_raster_equals_scipy_map_coordinates():
     coordinates that wrap on both sides, with fractional and negative offsets."""
     from scipy import ndimage
 
-    from optics.textures import _bilinear_wrap
+    from optics.textures import bilinear_wrap
 
     rng = np.random.default_rng(0)
     img = rng.uniform(0, 1, (37, 53)).astype(np.float32)
@@ -131,7 +131,7 @@ def test_separable_raster_equals_scipy_map_coordinates():
     col = -17.25 + 0.61 * np.arange(211)
     rr, cc = np.meshgrid(row, col, indexing="ij")
     want = ndimage.map_coordinates(img, [rr, cc], order=1, mode="grid-wrap")
-    np.testing.assert_allclose(_bilinear_wrap(img, row, col), want, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(bilinear_wrap(img, row, col), want, rtol=0, atol=2e-6)
 
 
 def test_mosaic_is_reproducible_and_uses_every_texture():
