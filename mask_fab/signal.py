@@ -8,7 +8,7 @@ width is ``geometry.blur_width_mask_m(h)``. Only the evaluation is specialised, 
 print can be judged at a few um (the simulator's grids are ~100 um): for a texture constant
 along y the fast path's column profile of a band is the texture times the band's y-integral
 of D Omega, and the signal is a 1-D correlation along x, evaluated here on a fine grid
-(``tests/test_mask_fab.py`` checks it against ``optics.simulate``'s reference path):
+(``tests/mask_fab/test_mask_fab.py`` checks it against ``optics.simulate``'s reference path):
 
 * the ground texture is a *stripe texture* (constant along y, the paper's 1-D theory and the
   texture a Gabor mask responds to most); it is white noise at the simulator's resolution:

@@ -10,7 +10,7 @@ box-blurred band profile, evaluated exactly from a cumulative integral. Gradient
 mask through M~ only. The one approximation besides the coarser (band-limited) grid: the
 smooth D Omega term is not blurred (relative error ~ (a/f)^2 / 24 ~ 1e-4).
 
-The two paths agree within the tolerance stated in tests/test_simulator_paths.py.
+The two paths agree within the tolerance stated in tests/optics/test_simulator_paths.py.
 """
 
 from __future__ import annotations

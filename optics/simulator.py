@@ -24,7 +24,7 @@ the formula: an N x N bilinear view per detector, box-blurred, times D Omega M, 
 ``fast`` (:mod:`optics.fast`, the same integral reorganised into mask-independent column
 profiles, :func:`prepare`, and a contraction with the blurred mask profiles,
 :func:`signals_from_prepared`). They agree within the tolerance stated in
-tests/test_simulator_paths.py.
+tests/optics/test_simulator_paths.py.
 
 The stages live in their own modules, each with a public kernel API; this module composes
 them and re-exports their public names (``from optics.simulator import ...`` keeps working):

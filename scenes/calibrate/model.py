@@ -6,7 +6,7 @@ w_k(g) = [b * M](m) D Omega(m - q_k) (f/(f+h))^2 dA_g, with m = q_k + (g - q_k) 
 mask-plane crossing of the ray from photodiode k's centre q_k to ground point g. Every factor
 is optics' own code: the blurred mask is the fast path's box-blurred band profiles
 (``BlurredProfiles``, ``band_weights_y``), D Omega is ``detector_weight``; nothing is derived
-twice (``tests/test_calibration_model.py`` checks sum(w A) against ``optics.simulate``).
+twice (``tests/scenes/test_calibration_fit.py`` checks sum(w A) against ``optics.simulate``).
 
 What the simulator leaves out and this module adds (for calibration and the report):
 
