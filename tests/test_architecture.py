@@ -65,3 +65,112 @@ def test_a_forbidden_import_is_reported_with_its_file(tmp_path):
         "odometry may not import codesign (odometry/fusion.py)",
     ]
     assert "    odometry -->|1| codesign" in ig.mermaid(edges).splitlines()
+
+
+def test_no_module_import_circles():
+    edges = ig.module_edges()
+    # the graph is read from real files, lazy imports included
+    assert "scenes.calibrate.pipeline" in edges["scenes.calibrate.run"]
+    assert "codesign.inference" in edges["codesign.run"]
+    assert "mask_fab.writers" in edges["mask_fab.artwork"]
+    assert ig.module_cycles(edges) == []
+
+
+def test_an_import_circle_is_reported_with_its_modules(tmp_path):
+    def write(rel: str, text: str) -> None:
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+
+    write("optics/__init__.py", "from .masks import Mask\n")  # a package re-exporting
+    write("optics/masks.py", "import numpy\nfrom optics import geometry\n")
+    write("optics/geometry.py", "def f():\n    from .masks import Mask\n")  # lazy: still a circle
+    write("scenes/__init__.py", "")
+    write("scenes/calibrate/__init__.py", "from .run import run\n")
+    write("scenes/calibrate/run.py", "from .pipeline import x\nfrom ..config import C\n")
+    write("scenes/calibrate/pipeline.py", "from typing import TYPE_CHECKING\nimport optics.masks\n")
+    write("scenes/config.py", "if TYPE_CHECKING:\n    from scenes.calibrate.report import R\n")
+    write("scenes/calibrate/report.py", "from scenes import config\n")
+    edges = ig.module_edges(root=tmp_path)
+    assert edges["scenes.calibrate.run"] == {"scenes.calibrate.pipeline", "scenes.config"}
+    assert edges["scenes.calibrate.pipeline"] == {"optics.masks"}
+    assert edges["optics"] == {"optics.masks"}
+    assert ig.module_cycles(edges) == [
+        ("optics.geometry", "optics.masks"),
+        ("scenes.calibrate.report", "scenes.config"),
+    ]
+
+
+# Imports of another module's private names that stay for now, each with its reason; an
+# entry that no longer matches an import fails the test below (delete it).
+_ABLATE = "codesign/ablate.py may not change while the paper-study ablation runs"
+_CLI = "mvio/cli's shared helpers are being reworked in their own change"
+PRIVATE_IMPORTS_ALLOWED = {
+    "codesign/fixed_map.py: codesign.ablate._cell_result": _ABLATE,
+    "codesign/fixed_map.py: codesign.ablate._Prepared": _ABLATE,
+    "codesign/fixed_map.py: codesign.ablate._summary": _ABLATE,
+    "codesign/published.py: codesign.ablate._summary": _ABLATE,
+    "benchmarks/study_cost.py: codesign.ablate._band_mask": _ABLATE,
+    "mvio/cli/ablate.py: mvio.cli.train._common": _CLI,
+    "mvio/cli/ablate.py: mvio.cli.train._load": _CLI,
+    "mvio/cli/curve.py: mvio.cli.train._common": _CLI,
+    "mvio/cli/curve.py: mvio.cli.train._load": _CLI,
+    "mvio/cli/export_mask.py: mvio.cli.check_mask._common": _CLI,
+    "mvio/cli/export_mask.py: mvio.cli.check_mask._settings": _CLI,
+    "mvio/cli/export_mask.py: mvio.cli.check_mask._trained": _CLI,
+    "tests/mvio/test_cli_usability.py: mvio.cli._args.SWITCH_ACTIONS": _CLI,
+    "tests/mvio/test_cli_usability.py: mvio.cli._args.HelpFormatter": _CLI,
+}
+
+
+def test_no_module_imports_another_modules_private_names():
+    found = ig.private_imports()
+    new = [f for f in found if f not in PRIVATE_IMPORTS_ALLOWED]
+    assert new == [], "give these names a public spelling in the module that owns them"
+    stale = sorted(set(PRIVATE_IMPORTS_ALLOWED) - set(found))
+    assert stale == [], "these imports are gone: delete them from PRIVATE_IMPORTS_ALLOWED"
+
+
+def test_a_private_import_is_reported_with_its_file(tmp_path):
+    def write(rel: str, text: str) -> None:
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+
+    write("optics/__init__.py", "from .sim import _kernel\n")  # the package's own module: too
+    write("optics/sim.py", "from torch._C import x\nfrom .io import atomic, __version__\n")
+    write("scenes/render.py", "def f():\n    from optics.sim import _kernel as k\n")
+    write("mvio/cli/__init__.py", "from ._args import Parser\nfrom . import _args\n")  # its own
+    write("mvio/cli/train.py", "from ._args import _common\n")
+    write("mvio/cli/_args.py", "")
+    write("benchmarks/acc.py", "from test_paths import _jacobian\nimport optics._hidden\n")
+    test = "tests/optics/test_paths" + ".py"  # spelled apart: no pointer to a missing file
+    write(test, "from mvio.cli._args import Parser\n")
+    assert ig.private_imports(root=tmp_path) == [
+        "optics/__init__.py: optics.sim._kernel",
+        "scenes/render.py: optics.sim._kernel",
+        "mvio/cli/train.py: mvio.cli._args._common",
+        "benchmarks/acc.py: test_paths._jacobian",
+        "benchmarks/acc.py: optics._hidden",
+        f"{test}: mvio.cli._args.Parser",
+    ]
+
+
+# where the project's text names a test file: tests/<folder>/test_<name>.py
+_TEST_PATH = re.compile(r"(?<![\w/.-])tests/[\w/.-]*?\.py\b")
+_NOT_OURS = {".venv", ".git", "runs", "node_modules", "build", "dist"}
+
+
+def test_every_test_file_the_project_names_exists():
+    named = []
+    for path in sorted(ROOT.rglob("*")):
+        rel = path.relative_to(ROOT)
+        if path.suffix not in (".py", ".md") or _NOT_OURS & set(rel.parts):
+            continue
+        if any(part.endswith(".egg-info") for part in rel.parts) or not path.is_file():
+            continue
+        text = path.read_text(encoding="utf-8", errors="replace")
+        named += [(rel.as_posix(), m) for m in _TEST_PATH.findall(text)]
+    assert len(named) > 10  # the pattern finds the project's many pointers
+    missing = [f"{f}: {m}" for f, m in named if not (ROOT / m).is_file()]
+    assert missing == [], "these files point to test files that do not exist"
