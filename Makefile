@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 TORCH_PIN := torch==2.13.0
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean system-deps
+.PHONY: demo test test-fast lint format bench clean system-deps
 
 demo: $(STAMP)
 	$(VENV)/bin/mvio demo --out runs/demo
@@ -14,6 +14,10 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q
+
+# The quick loop while editing: every test not marked slow (docs/architecture.md, "Tests").
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 TUTORIAL = Path(__file__).resolve().parents[1] / "docs" / "tutorial.md"
 _BLOCK = re.compile(r"^```python[ \t]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
 
@@ -18,6 +20,7 @@ def test_block_finder():
     assert python_blocks(text) == ["x = 1\n", "y = x\n"]
 
 
+@pytest.mark.slow
 def test_tutorial_runs(tmp_path, monkeypatch):
     blocks = python_blocks(TUTORIAL.read_text(encoding="utf-8"))
     assert len(blocks) == 3, "the tutorial has three python blocks"

@@ -32,6 +32,9 @@ from codesign.stats import (
 from codesign.train import train
 from optics.masks import MaskParams
 
+# slow: every test but a few reads the module's ablation (the `result` fixture trains its cells)
+pytestmark = pytest.mark.slow
+
 SEEDS = (0, 1)
 
 

@@ -176,6 +176,7 @@ def done(tiny, tmp_path_factory):
     return out, plan, full, spare, first, second, files
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_resumes_and_a_rerun_trains_nothing(done):
     out, plan, _, _, first, second, files = done
     assert [r["action"] for r in first["runs"]] == ["resumed", "trained", "trained"]
@@ -192,6 +193,7 @@ def test_an_interrupted_run_resumes_and_a_rerun_trains_nothing(done):
     )
 
 
+@pytest.mark.slow
 def test_smaller_training_sets_are_subsets_of_the_larger(done):
     _, plan, full, _, _, _, _ = done
     split = {r.key: json.loads((r.run_dir / "split.json").read_text()) for r in plan.runs}
@@ -208,6 +210,7 @@ def test_smaller_training_sets_are_subsets_of_the_larger(done):
     assert sub.windows["val"] is full.windows["val"]
 
 
+@pytest.mark.slow
 def test_the_validation_reader_returns_what_log_csv_holds(done):
     _, plan, _, _, first, _, _ = done
     for r, row in zip(plan.runs, first["runs"]):
@@ -222,6 +225,7 @@ def test_the_validation_reader_returns_what_log_csv_holds(done):
         assert row["best_val"]["rmse_m_s"] == min(val)
 
 
+@pytest.mark.slow
 def test_outputs_hold_the_table_the_verdict_and_the_figures(done):
     out, plan, _, _, first, _, _ = done
     res = json.loads((out / "curves.json").read_text())
@@ -269,6 +273,7 @@ def test_outputs_hold_the_table_the_verdict_and_the_figures(done):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_a_cell_without_test_errors_is_completed_from_its_checkpoint(done, tiny, tmp_path):
     out0, plan0 = done[0], done[1]
     out = tmp_path / "curve"
@@ -286,6 +291,7 @@ def test_a_cell_without_test_errors_is_completed_from_its_checkpoint(done, tiny,
     assert plan0.runs[1].run_dir.name == r16.run_dir.name
 
 
+@pytest.mark.slow
 def test_mvio_train_resume_refuses_a_subset_run(done):
     spare = done[3]  # base-n8 after 1 of 2 steps: its config alone rebuilds other windows
     with pytest.raises(TrainError, match="not the ones this run was trained on"):

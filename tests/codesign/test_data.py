@@ -161,6 +161,7 @@ def test_cached_views_padded_to_a_common_grid_give_the_same_signals(cfg, ds):
     assert torch.allclose(signals_from_prepared(sel, mask, opt)[0], a[1])
 
 
+@pytest.mark.slow
 def test_preparation_shows_its_bar_only_when_asked(cfg, ds, capsys):
     """Several chunks of windows show a progress bar named by desc, unless progress=False
     (what --no-progress passes down); the prepared views are the same either way."""

@@ -217,6 +217,7 @@ def _ground_frequency(traj, det):
     return abs(np.sum(dph * dd) / np.sum(dd * dd)) / (2 * np.pi)
 
 
+@pytest.mark.slow
 def test_evaluation_simulates_the_runs_masks(run_dir, tmp_path, monkeypatch):
     run = resolve_run(run_dir)
     seen = []
@@ -243,6 +244,7 @@ def test_evaluation_simulates_the_runs_masks(run_dir, tmp_path, monkeypatch):
         assert f"xi0 = {XI0:.4f}" in text and f"sigma = {SIGMA:.4f}" in text
 
 
+@pytest.mark.slow
 def test_the_optics_simulator_gets_the_runs_masks(run_dir, tmp_path, monkeypatch):
     # the same on the simulator path: the mask handed to simulate() is the run's
     import optics.simulator as sim
@@ -262,6 +264,7 @@ def test_the_optics_simulator_gets_the_runs_masks(run_dir, tmp_path, monkeypatch
     assert s["config"]["signals"] == "simulator" and s["masks"]["xi0"] == pytest.approx(XI0)
 
 
+@pytest.mark.slow
 def test_cache_keys_follow_content_not_the_folder_name(run_dir, tmp_path, monkeypatch):
     run = _copy(run_dir, tmp_path)
     out = tmp_path / "ev"
@@ -302,6 +305,7 @@ def _printed(text, label):
     return float(m.group(1))
 
 
+@pytest.mark.slow
 def test_check_mask_run_uses_the_runs_decoder(run_dir, capsys):
     from mask_fab.export import Design, make_layout
     from mask_fab.montecarlo import run_monte_carlo, simulate_pairs
@@ -325,6 +329,7 @@ def test_check_mask_run_uses_the_runs_decoder(run_dir, capsys):
     assert nominal == pytest.approx(np.sqrt(np.mean((est - speeds) ** 2)), abs=1e-5)
 
 
+@pytest.mark.slow
 def test_export_mask_run_prints_the_runs_masks_with_its_decoder(run_dir, tmp_path, capsys):
     out = tmp_path / "m.svg"
     argv = ["export-mask", "--run", str(run_dir), "--process", "inkjet", "--out", str(out)]

@@ -232,6 +232,7 @@ def test_supervision_samples_and_the_training_options():
     assert table["mask_lr"] == 1e-2
 
 
+@pytest.mark.slow
 def test_supervision_inside_the_window_and_its_own_learning_rate(tmp_path):
     """A streaming run with supervision every 0.02 s trains (its targets inside the window
     line up with the decoder's outputs at those samples), its decoder gets [streaming] lr
@@ -280,6 +281,7 @@ def test_decoder_option_is_validated_and_round_trips():
     assert variant_config(load_config("tiny"), "learned_gabor").decoder == "tcn"
 
 
+@pytest.mark.slow
 def test_streaming_run_reproduces_its_metrics_through_onnx(run, heldout, onnx_files):
     """The run trains with decoder = 'streaming'; its ONNX graph, stepped sample by sample
     over the held-out windows, gives metrics.json's test RMSE."""
@@ -291,6 +293,7 @@ def test_streaming_run_reproduces_its_metrics_through_onnx(run, heldout, onnx_fi
     assert rmse == pytest.approx(m["test"]["rmse_m_s"], rel=1e-4)
 
 
+@pytest.mark.slow
 def test_onnx_matches_pytorch_sample_by_sample(run, heldout, onnx_files):
     dec = load_run_decoder(run).tcn
     ort = OrtDecoder(onnx_files[0])
@@ -311,6 +314,7 @@ def test_onnx_matches_pytorch_sample_by_sample(run, heldout, onnx_files):
     assert worst <= 1e-5
 
 
+@pytest.mark.slow
 def test_numpy_reference_equals_onnx_sample_by_sample(run, heldout, onnx_files):
     dec = load_run_decoder(run).tcn
     w = heldout[0]
@@ -330,6 +334,7 @@ def test_numpy_reference_equals_onnx_sample_by_sample(run, heldout, onnx_files):
             np.testing.assert_allclose(s_r, s_o, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_stream_is_causal_and_its_last_sample_is_predict(run, heldout):
     dec = load_run_decoder(run)
     w = heldout[0]
@@ -387,6 +392,7 @@ def test_per_channel_quantisation_error_is_half_a_step():
     assert np.all(err <= scale[:, None] / 2 + 1e-7) and scale[2] == 1.0 and not q[2].any()
 
 
+@pytest.mark.slow
 def test_export_decoder_cli_refuses_bad_input_without_traceback(run, tmp_path, capsys):
     assert mvio(["export-decoder", "--run", str(tmp_path / "nope"), "--out", "d.onnx"]) == 2
     assert "run folder not found" in capsys.readouterr().err
@@ -395,6 +401,7 @@ def test_export_decoder_cli_refuses_bad_input_without_traceback(run, tmp_path, c
     assert not (tmp_path / "d.txt").exists()
 
 
+@pytest.mark.slow
 def test_stream_benchmark_records_only_held_out_trajectories(run):
     """benchmarks/decoder_stream.py's recordings come from the run's test split (the split
     of codesign.data.trajectory_split, not one of its own) at the requested length, with
@@ -422,6 +429,7 @@ def test_stream_benchmark_records_only_held_out_trajectories(run):
     assert np.abs(x).max() > 0
 
 
+@pytest.mark.slow
 def test_reports_name_a_streaming_run_as_such(run):
     """Table captions and mask reports say which decoder a run has (not "TCN" for all)."""
     from mvio.evaluation import masks_line, resolve_run

@@ -91,6 +91,7 @@ def test_gaussian_nll_matches_formula():
     assert torch.allclose(mse_loss(mu, y), ((mu - y) ** 2).mean())
 
 
+@pytest.mark.slow
 def test_tiny_tcn_overfits_a_few_windows():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)

@@ -94,6 +94,7 @@ def test_chassis_on_a_rising_plane_pitches_nose_up_with_the_generated_clearance(
     np.testing.assert_allclose(c, flat.h_m, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_terrain_windows_reproduce_optics_simulate_and_differ_from_flat(cfg):
     """A window of the data path = optics.simulate of that trajectory's poses over the
     trajectory's own seeded field with chassis_on_terrain's attitude, built here by hand."""

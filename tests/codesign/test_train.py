@@ -48,6 +48,7 @@ def test_mask_parameters_get_gradients_through_the_simulator(cfg):
         assert g is not None and torch.isfinite(g) and g.abs() > 0, name
 
 
+@pytest.mark.slow
 def test_run_folder_layout_and_masks_move(run, cfg):
     out, res = run
     for f in (
@@ -78,6 +79,7 @@ def test_run_folder_layout_and_masks_move(run, cfg):
     assert isinstance(ck["rng"]["torch"], torch.Tensor)
 
 
+@pytest.mark.slow
 def test_inference_api(run, cfg):
     out, _ = run
     dec = load_run_decoder(out)
@@ -92,6 +94,7 @@ def test_inference_api(run, cfg):
     assert dec.mask_params is not None and dec.geometry.h_nom_m == cfg.geometry.h_nom_m
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_is_bit_identical(run, cfg, tmp_path):
     # also: the same seed reproduces the same run (two independent runs end identical)
     out_full, res_full = run
@@ -117,6 +120,7 @@ def test_resume_after_interruption_is_bit_identical(run, cfg, tmp_path):
     assert len((part / "log.csv").read_text().splitlines()) == res_full.steps + 1
 
 
+@pytest.mark.slow
 def test_cli_train_resume(tmp_path):
     from mvio.cli import main
 
@@ -142,6 +146,7 @@ def test_cli_train_resume(tmp_path):
     assert json.loads((out / "metrics.json").read_text())["steps"] == 2
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
     torchrun = Path(sys.executable).parent / "torchrun"
     if not torchrun.exists():
@@ -232,6 +237,7 @@ def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
         torch.set_num_threads(before)
 
 
+@pytest.mark.slow
 def test_read_log_gives_every_column_of_log_csv(run):
     import csv
     import math
@@ -253,6 +259,7 @@ def test_read_log_gives_every_column_of_log_csv(run):
     assert val[-1] == m["val"]["rmse_m_s"]  # the last epoch's validation is the final model's
 
 
+@pytest.mark.slow
 def test_read_log_names_the_file_and_the_bad_cell(run, tmp_path):
     from codesign.train import read_log
 
@@ -269,6 +276,7 @@ def test_read_log_names_the_file_and_the_bad_cell(run, tmp_path):
         read_log(tmp_path)
 
 
+@pytest.mark.slow
 def test_resume_refuses_windows_other_than_the_checkpoints(cfg, tmp_path):
     part = tmp_path / "part"
     ds = D.build_dataset(cfg)

@@ -149,6 +149,7 @@ def test_layout_positions_follow_geometry(inkjet_layout):
     assert geo.pattern_offset_m[0, 1] == pytest.approx(-0.0095 * 11.4 / 71.4)
 
 
+@pytest.mark.slow
 def test_mirroring_puts_cos_masks_on_the_right():
     proc = load_process("film-10k").with_print_side("ground")
     lay = build_layout(FILM_PARAMS, SensorGeometry(), proc)
@@ -163,6 +164,7 @@ def test_mirroring_puts_cos_masks_on_the_right():
 
 
 # --------------------------------------------------------------------------- checks
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "process,params",
     [
@@ -191,6 +193,7 @@ def test_fit_detects_scale_and_shift(inkjet_layout):
     assert shifted.quad_err_deg - base.quad_err_deg == pytest.approx(expect, rel=0.02)
 
 
+@pytest.mark.slow
 def test_inkjet_fixed_gabor_passes_all_hard_rules(inkjet_layout):
     report = run_checks(inkjet_layout, fast_settings())
     assert report.ok, report.text()
@@ -202,6 +205,7 @@ def test_inkjet_fixed_gabor_passes_all_hard_rules(inkjet_layout):
     assert max(res) < 175e-6
 
 
+@pytest.mark.slow
 def test_min_line_violation_fails_and_blocks_export(tmp_path):
     prof = replace(load_process("inkjet"), grey_strip_m=20e-6)  # one 21 um dot < 80 um
     lay = build_layout(MaskParams(), SensorGeometry(), prof)
@@ -210,6 +214,7 @@ def test_min_line_violation_fails_and_blocks_export(tmp_path):
     assert "21.2 um" in res.message and "80.0 um" in res.message
 
 
+@pytest.mark.slow
 def test_freeform_rows_thinner_than_min_line_fail():
     rng = np.random.default_rng(0)
     px = rng.uniform(0.2, 0.8, (4, 350, 350))  # 45.7 um rows < 48 um on film-10k
@@ -227,6 +232,7 @@ def test_freeform_rows_thinner_than_min_line_fail():
     assert check_min_features(ok).passed
 
 
+@pytest.mark.slow
 def test_range_check_fails_outside_process():
     prof = replace(load_process("film-10k"), t_dark=0.02)
     lay = build_layout(MaskParams(), SensorGeometry(), prof)  # t_min 0.00988 < 0.02
@@ -338,6 +344,7 @@ def _mvio(argv):
     return args.func(args)
 
 
+@pytest.mark.slow
 def test_cli_export_blocks_on_hard_failure_unless_forced(tmp_path, capsys):
     params = tmp_path / "mask.toml"
     MaskParams().save(params)
@@ -363,6 +370,7 @@ def test_cli_export_blocks_on_hard_failure_unless_forced(tmp_path, capsys):
     assert "RESULT: all hard rules pass" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_run_folder_geometry_and_h_nom_override(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()

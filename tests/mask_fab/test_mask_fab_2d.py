@@ -56,6 +56,7 @@ def _runs(a: np.ndarray):
     return np.array(dark), np.array(clear)
 
 
+@pytest.mark.slow
 def test_pwm2d_export_min_line_space_measured_on_the_rectangles(film20k):
     lay, svg = film20k
     pr = lay.process
@@ -106,6 +107,7 @@ def _crop_svg(svg: str, lay, box) -> str:
     return re.sub(r'<rect x="[^"]*" y="([^"]*)" width="[^"]*" height="([^"]*)"[^>]*/>', keep, svg)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("renderer", ["svg", "pdf"])
 def test_pwm2d_raster_averaged_over_the_blur_reproduces_design(film20k, renderer, tmp_path):
     from PIL import Image
@@ -149,6 +151,7 @@ def test_pwm2d_raster_averaged_over_the_blur_reproduces_design(film20k, renderer
     assert t_row.max() > 0.8 and b.max() > 0.5  # the pattern is there
 
 
+@pytest.mark.slow
 def test_residue_passes_on_film20k_and_fails_on_a_coarse_profile(film20k):
     lay, _ = film20k
     s = CheckSettings()
@@ -161,6 +164,7 @@ def test_residue_passes_on_film20k_and_fails_on_a_coarse_profile(film20k):
     assert not bad.passed and max(bad.values["residue_v"]) > 3 * READ_NOISE_V
 
 
+@pytest.mark.slow
 def test_residue_model_sees_the_print_along_y():
     """An error that cancels along y is invisible to a stripe texture, not to a 2-D one."""
     lay = build_layout(MaskParams(), SensorGeometry(), load_process("inkjet"))
@@ -179,6 +183,7 @@ def test_residue_model_sees_the_print_along_y():
     assert np.allclose(res.rms_v, np.maximum(res.stripe_v, res.field_v))
 
 
+@pytest.mark.slow
 def test_drc_measures_corners_and_runs(film20k):
     lay, _ = film20k
     g = lay.process.grid_m * 1e3

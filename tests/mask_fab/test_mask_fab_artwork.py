@@ -76,6 +76,7 @@ def _svg_rects(text):
     return list(re.finditer(r'<rect x="([-\d.]+)" y="[-\d.]+" width="([-\d.]+)"[^>]*/>', text))
 
 
+@pytest.mark.slow
 def test_damaged_svg_fails_removed_moved_and_scaled(tmp_path, strip):
     p = tmp_path / "a.svg"
     write_artwork(strip, p, "svg")
@@ -191,6 +192,7 @@ def _bad_files(tmp_path):
     }
 
 
+@pytest.mark.slow
 def test_bad_artwork_files_give_a_named_error_and_exit_2(tmp_path, capsys):
     from mvio.cli import main
 
@@ -210,6 +212,7 @@ def test_artwork_options_that_do_not_apply_are_refused(tmp_path, strip):
         _mvio(["check-mask", str(p), "--process", "film-10k"])
 
 
+@pytest.mark.slow
 def test_check_mask_on_svg_with_every_rect_removed_fails(tmp_path, capsys):
     """The issue's case, end to end on a full inkjet sheet: all hard rules passed before."""
     from mask_fab.export import Design, make_layout
@@ -228,6 +231,7 @@ def test_check_mask_on_svg_with_every_rect_removed_fails(tmp_path, capsys):
 
 
 # ------------------------------------------------------------- halftone by construction
+@pytest.mark.slow
 @pytest.mark.parametrize("process", [p for p in shipped_processes() if p != "inkjet"])
 def test_pwm2d_is_drc_clean_for_random_designs(process):
     """Every sampled design inside the ranges gets artwork whose *measured* min line/space
@@ -243,6 +247,7 @@ def test_pwm2d_is_drc_clean_for_random_designs(process):
         assert drc_guarantee(p, pr) is not None
 
 
+@pytest.mark.slow
 def test_grey_strips_meet_the_rule_for_random_designs():
     pr = load_process("inkjet")
     for p in sample_designs(pr, 40, seed=2):
@@ -250,6 +255,7 @@ def test_grey_strips_meet_the_rule_for_random_designs():
         assert r.passed, (p, r.message)
 
 
+@pytest.mark.slow
 def test_can_make_states_why_film10k_cannot_and_film20k_can():
     p = MaskParams(t_min=1e-4, t_max=0.87)
     m10 = can_make(p, SensorGeometry(), load_process("film-10k"))

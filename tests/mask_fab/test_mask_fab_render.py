@@ -110,6 +110,7 @@ def test_inkjet_raster_reproduces_design(inkjet, renderer, tmp_path):
         assert t_row.max() > 0.5 and t_row.min() < 0.011
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("renderer", ["svg", "pdf"])
 def test_film_raster_is_the_layout_and_close_to_design(film, renderer, tmp_path):
     lay, svg, pdf = film
@@ -136,6 +137,7 @@ def test_film_raster_is_the_layout_and_close_to_design(film, renderer, tmp_path)
         assert err < 2.5 * lay.process.transmittance_tolerance, err
 
 
+@pytest.mark.slow
 def test_signal_through_raster_matches_ideal(inkjet):
     lay, svg, _ = inkjet
     ref = halftone_residue(lay)

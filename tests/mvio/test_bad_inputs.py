@@ -317,6 +317,7 @@ def _tiny_log(path: Path) -> Path:
     return save_log(RecordingLog(t, np.ones((10, 4)), t, np.zeros(10)), path)
 
 
+@pytest.mark.slow
 def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
     log = _tiny_log(tmp_path / "log.npz")
     o = tmp_path / "busy"
@@ -340,6 +341,7 @@ def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_lock_is_reentrant_in_one_process_and_dies_with_its_holder(tmp_path):
     from optics.io import OutputInUseError, lock_output_dir
 
@@ -359,6 +361,7 @@ def test_lock_is_reentrant_in_one_process_and_dies_with_its_holder(tmp_path):
 # ---------------------------------------------------------------- train: refuse, never lose
 
 
+@pytest.mark.slow
 def test_train_refuses_to_overwrite_a_result_without_a_checkpoint(tmp_path):
     o = tmp_path / "result"
     o.mkdir()
@@ -417,6 +420,7 @@ def test_resume_refuses_flags_it_would_ignore(part_run, flags, named):
     assert _snapshot(part_run) == before
 
 
+@pytest.mark.slow
 def test_resume_keeps_total_wall_time_and_leaves_a_finished_run_alone(part_run, tmp_path):
     import shutil
 

@@ -69,6 +69,7 @@ def test_the_simulated_log_is_a_41k6_recording_with_flicker(sim_log):
     assert line > 30 * np.median(a[(f > 100) & (f < 1000)])
 
 
+@pytest.mark.slow
 def test_mvio_odometry_follows_the_reference_and_agrees_with_evo(sim_log, tmp_path):
     out = tmp_path / "odo"
     rc = main(["odometry", "--run", "analytical", "--log", str(sim_log), "--out", str(out)])
@@ -142,6 +143,7 @@ def test_a_log_without_reference_and_a_missing_log(sim_log, tmp_path, capsys):
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_simulate_log_passes_terrain_and_attitude_to_the_simulator():
     """A log over a field with a pitching chassis: its detectors are optics.simulate's at
     the attitude interpolated to the simulation rate (here the trajectory's own 1 kHz),

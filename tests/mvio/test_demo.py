@@ -8,6 +8,9 @@ import pytest
 from codesign.ablate import ablation_run
 from mvio.demo import STEPS, run_demo
 
+# slow: the module's fixture runs the whole demo at its smoke scale
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):

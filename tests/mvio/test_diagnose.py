@@ -202,6 +202,7 @@ def _settings(**kw):
     return dg.DiagnoseSettings(**base)
 
 
+@pytest.mark.slow
 def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path):
     exact = resolve_run("analytical")
     run = dataclasses.replace(exact, decoder=_Scaled(exact.decoder, 1.06, 0.0))
@@ -242,6 +243,7 @@ def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path)
         assert r["provenance"][key]
 
 
+@pytest.mark.slow
 def test_an_exact_decoder_leaves_the_heading_and_the_hold_indoors_and_out(tmp_path):
     s = _settings(scenarios=("indoor", "outdoor"), duration_s=6.0)
     r = dg.run_diagnose(resolve_run("analytical"), tmp_path / "d", s, command="t", progress=False)
@@ -267,6 +269,7 @@ def tiny_run(tmp_path_factory):
     return o
 
 
+@pytest.mark.slow
 def test_the_test_windows_are_the_runs_own(tiny_run):
     run = resolve_run(tiny_run)
     d = dg.test_window_data(run, None, progress=False)
@@ -281,6 +284,7 @@ def test_the_test_windows_are_the_runs_own(tiny_run):
     assert set(d["tex"].tolist()) <= set(range(len(d["textures"])))
 
 
+@pytest.mark.slow
 def test_cli_on_a_trained_run(tiny_run, tmp_path):
     o = tmp_path / "budget"
     argv = ["diagnose", "--run", tiny_run, "--out", o, "--scenarios", "indoor"]

@@ -28,6 +28,7 @@ def _cfg(**kw):
     return EvalConfig(**base)
 
 
+@pytest.mark.slow
 def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
     cfg = _cfg()
     run = resolve_run("analytical")
@@ -93,6 +94,7 @@ def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
         run_evaluation(_cfg(rates=(30,)), run, tmp_path / "ev", progress=False)
 
 
+@pytest.mark.slow
 def test_interrupted_trajectory_resumes_from_its_predictions(tmp_path, monkeypatch):
     cfg = _cfg(n_outdoor=0, flow_resolutions=())
     run = resolve_run("analytical")
@@ -120,6 +122,7 @@ def test_interrupted_trajectory_resumes_from_its_predictions(tmp_path, monkeypat
     assert calls["n"] == 1 and len(s["trajectories"]) == 1
 
 
+@pytest.mark.slow
 def test_cli_evaluate_with_the_simulator(tmp_path):
     from mvio.cli import evaluate as eval_cli
 
@@ -215,6 +218,7 @@ def _head(traj, n):
     return Trajectory(*cols, {k: v[:n] for k, v in traj.extra.items()}, traj.source)
 
 
+@pytest.mark.slow
 def test_outdoor_runs_rest_on_their_terrain_and_indoor_runs_on_flat_ground():
     from codesign.synth import SynthSettings, chassis_attitude
     from optics.masks import FIXED_GABOR, Mask

@@ -46,6 +46,7 @@ def test_block_matching_recovers_known_subpixel_shift(shift):
     assert dr == pytest.approx(shift[1], abs=0.08)
 
 
+@pytest.mark.slow
 def test_rendered_frames_give_metric_speed_and_mps():
     tex = builtin_texture("fractal", 3)
     cam = DownwardCamera(resolution=64)

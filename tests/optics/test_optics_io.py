@@ -92,6 +92,7 @@ def test_labelled_folders(tmp_path):
         load_texture_set(flat)
 
 
+@pytest.mark.slow
 def test_split_is_by_texture_and_deterministic():
     ts = builtin_texture_set(4)
     s1, s2 = split_textures(ts, seed=3), split_textures(ts, seed=3)

@@ -158,6 +158,7 @@ def test_pitched_sensor_over_a_grating_keeps_its_frequency():
     assert abs(amps[1] / amps[0] - 1) > 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "model,amp,lam,light",
     [("rays", 1e-3, 0.05, Illumination()), ("rays", 2e-3, 0.05, LED), ("plane", 3e-3, 1.5, LED)],
@@ -226,6 +227,7 @@ def test_fast_gradient_through_terrain_matches_central_differences():
     assert float(g) == pytest.approx(float(fd), rel=2e-3)
 
 
+@pytest.mark.slow
 def test_reference_gradcheck_through_terrain():
     """The reference path's Jacobian of the optical signals in all three mask parameters,
     on undulating ground under a tilted chassis and the LED (float64 gradcheck, 8 px)."""
@@ -393,6 +395,7 @@ def test_flat_lookup_and_the_straggler_tail_match_grid_sample_and_dense_steps(mo
     assert float((hits[2] - h).abs().max()) < 1e-9
 
 
+@pytest.mark.slow
 def test_a_long_run_on_terrain_is_simulated_in_chunks_equal_to_one_piece(monkeypatch):
     """Every step's optics is independent, so cutting a run into chunks (each with a raster of
     its own path only) gives the one-piece signals: up to the rasters' node offsets, far

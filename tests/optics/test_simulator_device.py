@@ -54,6 +54,7 @@ def _run(path, mask, illum, device=None):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["fast", "reference"])
 @pytest.mark.parametrize("kind", ["gabor", "freeform"])
 @pytest.mark.parametrize("illum", [Illumination(), LED], ids=["uniform", "led"])

@@ -37,6 +37,7 @@ def test_fast_matches_reference_signals(texture):
         assert float(torch.corrcoef(torch.stack([a[0], b[0]]))[0, 1]) >= 0.999
 
 
+@pytest.mark.slow
 def test_fast_matches_reference_gradients():
     """Every column of the Jacobian of the differential signals w.r.t. (xi0, sigma, alpha)."""
     geo = SensorGeometry()
@@ -64,6 +65,7 @@ LED = Illumination(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "optics, illumination",
     [
@@ -92,6 +94,7 @@ def test_fast_matches_reference_with_the_housing(optics, illumination):
     assert float((fast.optical / plain.optical).max()) > 1.05
 
 
+@pytest.mark.slow
 def test_fast_matches_reference_gradients_with_the_housing():
     geo = SensorGeometry()
     tex = builtin_texture("gravel")

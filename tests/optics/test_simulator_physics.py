@@ -77,6 +77,7 @@ def white():
     return builtin_texture("white", seed=3, pixel_size_m=0.5e-3)
 
 
+@pytest.mark.slow
 def test_dominant_frequency_is_xi_times_v(white):
     """Spectrally flat texture: f = xi0 f/(W (f + h)) v (the paper's Eq. 2)."""
     geo = SensorGeometry()
@@ -88,6 +89,7 @@ def test_dominant_frequency_is_xi_times_v(white):
         assert dominant_frequency(s) == pytest.approx(expect, rel=0.02)
 
 
+@pytest.mark.slow
 def test_dominant_frequency_fixed_gabor(white):
     geo = SensorGeometry()
     v = 0.4
@@ -124,6 +126,7 @@ def test_signals_are_linear_in_texture():
         torch.testing.assert_close(rab, ra + rb, rtol=1e-5, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_height_scales_frequency_and_shifts_phase_by_parallax(white):
     geo = SensorGeometry()
     mask = Mask(MaskParams(sigma=2.5))
@@ -160,6 +163,7 @@ def _mask_value(x, y, k, geo: SensorGeometry):
     return 0.00988 + (0.672 - 0.00988) * m
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_exp", [1.0, 2.5])
 def test_uniform_ground_equals_integral_of_weights(n_exp):
     """Uniform albedo rho: s_k = rho * int M (f/r)^(n+3) / f^2 dA, with either path."""
@@ -244,6 +248,7 @@ def test_electronics_noise_quantisation_and_saturation():
     assert float(y.grad) == pytest.approx(0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("depth_m", [0.0, 0.045], ids=["no-shield", "shield"])
 def test_crosstalk_over_uniform_ground_is_the_integral_of_the_neighbours_weights(depth_m):
     """Uniform ground and light: each path's signal with crosstalk weight c is own + c xt,

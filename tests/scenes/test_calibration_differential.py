@@ -90,6 +90,7 @@ def _inputs(sim_cos_fn, sim_sin_fn, noise=1e-3, seed=0):
     return differential_metrics(ren, sim, traj, tsim, F_HZ / 3, F_HZ, seed=1, noise_draws=4)
 
 
+@pytest.mark.slow
 def test_targets_pass_an_exact_prediction_and_fail_corrupted_ones():
     def ident(x):
         return x

@@ -9,6 +9,9 @@ import pytest
 
 from optics.calibration import apply_calibration, load_calibration
 
+# slow: a tiny calibration renders with Mitsuba end to end (minutes on 2 cores)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module", autouse=True)
 def variant():

@@ -262,6 +262,7 @@ def _synthetic_obs(light, housing, poses, true, field_fn, noise, rng):
     return wm, obs
 
 
+@pytest.mark.slow
 def test_fit_recovers_known_parameters_from_noisy_synthetic_kernels():
     rng = np.random.default_rng(1)
     hs = Housing()  # shield, no baffles: a crosstalk term

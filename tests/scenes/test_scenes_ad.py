@@ -11,6 +11,9 @@ from optics.geometry import SensorGeometry
 from optics.masks import Mask, MaskParams
 from optics.textures import builtin_texture
 
+# slow: renders with Mitsuba (Dr.Jit AD)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module", autouse=True)
 def variant():

@@ -10,6 +10,9 @@ from optics.geometry import SensorGeometry
 from optics.masks import Mask
 from optics.textures import Texture, builtin_texture
 
+# slow: renders with Mitsuba
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module", autouse=True)
 def variant():

@@ -11,6 +11,9 @@ from optics.geometry import SensorGeometry
 from optics.masks import Mask, MaskParams
 from optics.textures import Texture
 
+# slow: renders with Mitsuba
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module", autouse=True)
 def variant():

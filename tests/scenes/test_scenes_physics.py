@@ -10,6 +10,9 @@ import pytest
 from optics.geometry import SensorGeometry
 from optics.textures import Texture
 
+# slow: renders with Mitsuba
+pytestmark = pytest.mark.slow
+
 F = 0.0114
 
 
