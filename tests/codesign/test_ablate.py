@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from codesign.ablate import (
     VARIANTS,
@@ -457,3 +458,53 @@ def test_fixed_map_point_6_1_is_table_one_fixed_gabor_cell(result):
     assert (out / "fixed_map.png").stat().st_size > 0
     with pytest.raises(ValueError, match="xi0 = 20 is outside"):
         fixed_gabor_map(_cfg(), out, (20.0,), (1.0,), (0,), progress=False)
+
+
+# -------------------------------------------------------------- error against motion
+def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path):
+    from codesign import data as D
+    from codesign.breakdown import breakdown, main, regression, window_motion
+
+    out, res = result
+    ds = D.build_dataset(load_config(out / "config.toml"), splits=("test",))
+    w = ds.windows["test"]
+    full = D.build_dataset(load_config(out / "config.toml"))
+    # the test windows rebuilt alone are the study's (targets and poses, bit for bit)
+    assert np.array_equal(w.target.numpy(), full.windows["test"].target.numpy())
+    assert np.array_equal(w.poses.numpy(), full.windows["test"].poses.numpy())
+    m = window_motion(w)
+    # the slope estimator is exact on a ramp; the yaw rate on a constant turn
+    t = w.poses[0, :, 0].numpy()
+    ramp = D.Windows(
+        w.poses[:1].clone(),
+        w.target[:1],
+        w.target_rev[:1],
+        w.grounds[:1],
+        w.traj[:1],
+        w.start[:1],
+        w.h_scale[:1],
+        w.mosaic_seed[:1],
+        speed=torch.from_numpy(0.3 + 1.7 * t[None, :]),
+    )
+    ramp.poses[0, :, 3] = torch.from_numpy(-0.8 * t)
+    rm = window_motion(ramp)
+    assert rm["accel_m_s2"][0] == pytest.approx(1.7, rel=1e-9)
+    assert rm["yaw_rate_rad_s"][0] == pytest.approx(0.8, rel=1e-9)
+    b = breakdown(res["ablation"], w, bins=2)
+    for key, row in b["rows"].items():
+        errs = np.array([c["test_err_m_s"] for c in res["ablation"][key]["seeds"].values()])
+        assert row["rmse_m_s"] == pytest.approx(np.sqrt(np.mean(errs**2)))
+        # bin 0 of 2: the half of the windows with the lowest |v| (ties by window order)
+        lo = np.argsort(m["speed_m_s"], kind="stable")[: len(m["speed_m_s"]) // 2]
+        assert row["speed_m_s"][0] == pytest.approx(np.sqrt(np.mean(errs[:, lo] ** 2)))
+        assert b["bins"]["speed_m_s"][0][1] <= b["bins"]["speed_m_s"][1][0]
+    # a + b v recovers a known line
+    v = np.linspace(-1, 1, 50)
+    assert regression(v, 0.02 + 0.9 * v) == pytest.approx({"a_m_s": 0.02, "b": 0.9})
+    assert main([str(out), "--bins", "2"]) == 0
+    assert "| Fixed Gabors |" in (out / "breakdown.md").read_text()
+    # errors from another data set are refused, naming the mismatch
+    short = w.select(slice(0, 2))
+    with pytest.raises(ValueError, match="not this study's config"):
+        breakdown(res["ablation"], short)
+    assert main([str(tmp_path / "nothing")]) == 2
