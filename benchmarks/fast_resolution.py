@@ -11,6 +11,8 @@ The table backs ``optics.simulator.MIN_SAMPLES_PER_CYCLE`` (docs/optics.md).
 
 from __future__ import annotations
 
+import argparse
+
 import torch
 
 import optics.simulator
@@ -38,22 +40,28 @@ def diff(mask, tex, geo, poses, n):
     return torch.cat([r.s_cos - r.s_cos.mean(), r.s_sin - r.s_sin.mean()], -1)
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--xi0", type=float, nargs="+", default=XI0, help="mask carriers")
+    ap.add_argument("--resolutions", type=int, nargs="+", default=RES, help="grids N")
+    ap.add_argument("--textures", nargs="+", default=TEXTURES, help="built-in textures")
+    ap.add_argument("--steps", type=int, default=200, help="poses of the turning run")
+    args = ap.parse_args(argv)
     # measure the grids the simulator refuses / warns about too
     optics.simulator.check_fast_sampling = lambda xi0, opt: opt.fast_resolution / xi0
     geo = SensorGeometry()
-    poses = curvy_run(200)
+    poses = curvy_run(args.steps)
     rows = []
-    for xi0 in XI0:
+    for xi0 in args.xi0:
         mask = Mask(MaskParams(xi0=xi0), learnable=False)
-        errs = {n: [] for n in RES}
-        for name in TEXTURES:
+        errs = {n: [] for n in args.resolutions}
+        for name in args.textures:
             tex = builtin_texture(name)
             ref = diff(mask, tex, geo, poses, 128)
-            for n in RES:
+            for n in args.resolutions:
                 a = diff(mask, tex, geo, poses, n)
                 errs[n].append(float((a - ref).norm() / ref.norm()))
-        for n in RES:
+        for n in args.resolutions:
             e = errs[n]
             rows.append((n / xi0, xi0, n, sum(e) / len(e), max(e)))
     print(f"{'samples/cycle':>13s} {'xi0':>5s} {'N':>4s} {'mean rRMS':>10s} {'max rRMS':>9s}")

@@ -20,12 +20,12 @@ from mask_fab.process import load_process
 from optics import SensorGeometry
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--process", nargs="*", default=["film-20k", "film-10k"])
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     for name in a.process:
         pr = load_process(name)
         t0, ok, worst = time.perf_counter(), 0, []

@@ -26,6 +26,8 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, nargs="+", default=[4096, 16384, 65536, 262144, 1048576])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=None, help="write the results as JSON here")
+    ap.add_argument("--kernel-spp", type=int, default=1 << 18, help="response-kernel paths")
+    ap.add_argument("--gradient-spp", type=int, default=1 << 16, help="gradient paths per pass")
     args = ap.parse_args(argv)
 
     from optics import Mask, SensorGeometry
@@ -61,16 +63,21 @@ def main(argv=None) -> int:
             f"relative stderr {rows[-1]['rel_stderr']:.2e}"
         )
     t0 = time.perf_counter()
-    response_kernel(scene, Pose(0, 0, 0, 0.06), 0, spp=1 << 18, seed=0)
+    response_kernel(scene, Pose(0, 0, 0, 0.06), 0, spp=args.kernel_spp, seed=0)
     t_k0 = time.perf_counter() - t0
     t0 = time.perf_counter()
-    response_kernel(scene, Pose(0.001, 0, 0, 0.06), 0, spp=1 << 18, seed=1)
+    response_kernel(scene, Pose(0.001, 0, 0, 0.06), 0, spp=args.kernel_spp, seed=1)
     t_k = time.perf_counter() - t0
     t0 = time.perf_counter()
-    mask_parameter_gradients(scene, Pose(0, 0, 0, 0.06), spp=1 << 16, passes=2)
+    mask_parameter_gradients(scene, Pose(0, 0, 0, 0.06), spp=args.gradient_spp, passes=2)
     t_g = time.perf_counter() - t0
-    print(f"response kernel, 262144 spp, one detector: {t_k:.3f} s (first call {t_k0:.3f} s)")
-    print(f"mask-parameter gradients, 4 detectors x 2 passes x 65536 spp: {t_g:.3f} s")
+    print(
+        f"response kernel, {args.kernel_spp} spp, one detector: {t_k:.3f} s "
+        f"(first call {t_k0:.3f} s)"
+    )
+    print(
+        f"mask-parameter gradients, 4 detectors x 2 passes x {args.gradient_spp} spp: {t_g:.3f} s"
+    )
     res = {
         "variant": scene.variant,
         "device": device,

@@ -29,10 +29,11 @@ from optics.simulator import (
 from optics.textures import builtin_texture
 
 
-def windows(n: int, geometry: SensorGeometry, seed: int = 0) -> torch.Tensor:
-    """n one-second windows at 1 kHz: varied speed, yaw rate and height."""
+def windows(n: int, geometry: SensorGeometry, seed: int = 0, samples: int = 1000) -> torch.Tensor:
+    """n windows of ``samples`` at 1 kHz (one second by default): varied speed, yaw rate and
+    height."""
     g = torch.Generator().manual_seed(seed)
-    t = torch.arange(1000, dtype=torch.float64) / 1000
+    t = torch.arange(samples, dtype=torch.float64) / 1000
     out = []
     for _ in range(n):
         v = 0.05 + 0.35 * torch.rand((), generator=g, dtype=torch.float64)
@@ -89,14 +90,15 @@ def _spread(r: list[float]) -> str:
     return f"min {r[0]:.1f}x, median {r[len(r) // 2]:.1f}x, max {r[-1]:.1f}x ({len(r)} pairs)"
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--windows", type=int, default=8, help="windows for the fast path")
     ap.add_argument("--ref-windows", type=int, default=1, help="windows for the reference")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
     ap.add_argument("--repeat", type=int, default=5, help="alternate timed pairs per path")
     ap.add_argument("--device", default="cpu", help="torch device for mask, poses and TCN")
-    args = ap.parse_args()
+    ap.add_argument("--samples", type=int, default=1000, help="samples per window (1 kHz)")
+    args = ap.parse_args(argv)
     dev = torch.device(args.device)
     torch.set_num_threads(args.threads)
     geo = SensorGeometry()
@@ -104,7 +106,7 @@ def main() -> None:
     mask = Mask().to(dev)
     el = Electronics()
     opt = OpticsSettings()
-    pf = windows(args.windows, geo).to(dev)
+    pf = windows(args.windows, geo, samples=args.samples).to(dev)
     pr = pf[: args.ref_windows]
 
     n_f, n_r = pf.shape[0], pr.shape[0]

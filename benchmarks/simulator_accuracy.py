@@ -10,6 +10,8 @@ height vibration (the same run the tests use).
 
 from __future__ import annotations
 
+import argparse
+
 import torch
 
 from optics import Mask, SensorGeometry
@@ -17,15 +19,21 @@ from optics.crosscheck import NO_ELECTRONICS, curvy_run, mask_jacobian, rel_rms
 from optics.simulator import simulate
 from optics.textures import builtin_texture
 
+TEXTURES = ("gravel", "brick", "grass", "fractal", "pebbles", "white")
 
-def main() -> None:
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--textures", nargs="+", default=TEXTURES, help="built-in textures")
+    ap.add_argument("--steps", type=int, default=300, help="poses of the turning run")
+    args = ap.parse_args(argv)
     geo = SensorGeometry()
-    poses = curvy_run(300)
+    poses = curvy_run(args.steps)
     print(
         f"{'texture':10s} {'det rRMS':>9s} {'diff rRMS':>10s} {'diff corr':>10s} "
         f"{'J cos xi0':>10s} {'J cos sig':>10s} {'J cos alp':>10s}"
     )
-    for name in ("gravel", "brick", "grass", "fractal", "pebbles", "white"):
+    for name in args.textures:
         tex = builtin_texture(name)
         with torch.no_grad():
             f = simulate(poses, tex, Mask(), geo, electronics=NO_ELECTRONICS)

@@ -41,7 +41,7 @@ def _since(t0: tuple[float, float]) -> tuple[float, float]:
     return w - t0[0], c - t0[1]
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--config", default="study")
     ap.add_argument("--seeds", type=int, default=3)
@@ -49,7 +49,7 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=64, help="train windows for the timing")
     ap.add_argument("--steps-short", type=int, default=2)
     ap.add_argument("--steps-long", type=int, default=8)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     full = load_config(args.config).resolved()
     d = full.data

@@ -103,7 +103,7 @@ def speed_study(steps: int = 500, repeats: int = 3) -> None:
         print(f"{name:>7}: {s:6.2f} s for {steps} steps ({s / secs['planar']:.2f}x planar)")
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, default=8)
     ap.add_argument("--spp", type=int, default=16384)
@@ -112,7 +112,7 @@ def main() -> None:
     ap.add_argument("--model", choices=("rays", "plane"), default="rays")
     ap.add_argument("--frequency", action="store_true", help="the pitch-frequency study only")
     ap.add_argument("--speed", action="store_true", help="the fast path's cost only")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.frequency:
         frequency_study()
         return

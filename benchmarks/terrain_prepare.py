@@ -124,7 +124,7 @@ def outdoor_cost(seconds: float, old_caster) -> None:
     )
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="quick")
     ap.add_argument("--windows", type=int, default=4)
@@ -133,7 +133,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--baseline", default="991beaa", help="git revision of the old caster")
     ap.add_argument("--outdoor-s", type=float, default=0.0, help="also time S s outdoors")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.outdoor_s < 0:
         sys.exit(f"terrain_prepare: --outdoor-s must be >= 0, got {args.outdoor_s!r}")
     old_caster = baseline_caster(args.baseline)

@@ -72,7 +72,7 @@ def rmse(e) -> float:
     return float(np.sqrt(np.mean(np.square(e))))
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default="quick")
     ap.add_argument("--scale", type=float, default=0.25)
@@ -80,8 +80,11 @@ def main() -> None:
     ap.add_argument("--amplitude-m", type=float, default=1e-3)
     ap.add_argument("--wavelength-m", type=float, default=0.05)
     ap.add_argument("--epochs", type=int, default=None, help="override [train] epochs")
+    ap.add_argument(
+        "--window-samples", type=int, default=None, help="override [data] window_samples"
+    )
     ap.add_argument("--out", default="/tmp/terrain_training")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     if len(seeds) < 2:
         ap.error("--seeds needs at least 2 seeds (mean +- std and paired intervals)")
@@ -89,6 +92,8 @@ def main() -> None:
     base = base.with_section("data", seed=base.data_seed)  # the same windows for every seed
     if args.epochs is not None:
         base = base.with_section("train", epochs=args.epochs)
+    if args.window_samples is not None:
+        base = base.with_section("data", window_samples=args.window_samples)
     cfgs = {
         "flat": base,
         "undulating": base.with_section(

@@ -155,18 +155,20 @@ def spread(r: list[float]) -> str:
     return f"median {statistics.median(r):.2f}x, min {r[0]:.2f}x, max {r[-1]:.2f}x ({len(r)} pairs)"
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--pairs", type=int, default=6, help="alternate timed pairs")
     ap.add_argument("--steps", type=int, default=2, help="training steps per timing")
     ap.add_argument("--levers", action="store_true", help="time each lever alone too")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
-    args = ap.parse_args()
+    ap.add_argument("--batch-size", type=int, default=32, help="windows per step")
+    ap.add_argument("--windows", type=int, default=32, help="training windows prepared")
+    args = ap.parse_args(argv)
     load0 = os.getloadavg()
     cfg = load_config("quick")
-    cfg = cfg.replace(tcn=TCNSettings()).with_section("train", batch_size=32).resolved()
-    cfg = cfg.with_section(
-        "data", n_trajectories=3, n_train_windows=32, n_val_windows=4, n_test_windows=4
+    cfg = cfg.replace(tcn=TCNSettings()).with_section("train", batch_size=args.batch_size)
+    cfg = cfg.resolved().with_section(
+        "data", n_trajectories=3, n_train_windows=args.windows, n_val_windows=4, n_test_windows=4
     )
     t0 = time.perf_counter()
     ds = D.build_dataset(cfg)

@@ -49,13 +49,13 @@ def mean_std(x: list[float]) -> str:
     return f"{statistics.mean(x):.4f} +- {s:.4f}"
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--config", default="quick")
     ap.add_argument("--scale", type=float, default=0.25)
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--out", default="/tmp/train_accuracy")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     base = load_config(args.config)
     rows = []
