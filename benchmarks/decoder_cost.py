@@ -10,7 +10,7 @@ recomputes 1 s per estimate); the streaming decoder's is one 1 kHz sample. Witho
 default architectures are exported (the cost does not depend on the weights' values).
 
 ``--accuracy`` (needs both runs, or either): the held-out test windows of each run
-(``codesign.train.heldout_windows``, the windows its metrics.json was computed on) decoded
+(``codesign.run.heldout_windows``, the windows its metrics.json was computed on) decoded
 by onnxruntime with float32 and with int8 weights; RMSE of each against the targets and the
 largest per-window change. The streaming graph is stepped sample by sample.
 """
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         f"{cs.macs * 1e-3:,.1f} MMAC/s"
     )
     if args.accuracy:
-        from codesign.train import heldout_windows
+        from codesign.run import heldout_windows
 
         print(
             "\n| decoder | run | windows | RMSE float32 (m/s) | RMSE int8 (m/s) | "

@@ -4,7 +4,7 @@
 
 For each run folder (a TCN or a streaming decoder, e.g. the cells of ``mvio ablate``) the
 held-out test windows are decoded exactly as the run's final evaluation decoded them
-(:func:`codesign.train.heldout_windows`), and the error is split by the true speed and by
+(:func:`codesign.run.heldout_windows`), and the error is split by the true speed and by
 whether the robot moved steadily through the whole window (forward speed within 0.02 m/s of
 the target over all 1000 samples, |target| > 0.05 m/s). For the steady windows it also
 prints what the signals themselves allow a phase-rate estimator: the quadrature phase
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from codesign import data as D
-from codesign.train import heldout_windows, load_trained_run
+from codesign.run import heldout_windows, load_run
 
 STEADY_M_S = 0.02  # the window's speed range below which it counts as steady
 MOVING_M_S = 0.05
@@ -52,7 +52,8 @@ def block_phase_advance(x: np.ndarray, block: int = BLOCK) -> np.ndarray:
 
 
 def report(run: Path) -> None:
-    cfg, model = load_trained_run(run)
+    r = load_run(run)
+    cfg, model = r.config, r.model()
     x, target = heldout_windows(run)
     speed = D.build_dataset(cfg, splits=("test",)).windows["test"].speed.numpy()
     model.eval()

@@ -28,8 +28,7 @@ import numpy as np
 import torch
 
 from codesign import data as D
-from codesign.run import load_run_decoder
-from codesign.train import load_trained_run
+from codesign.run import load_run, load_run_decoder
 from odometry.signal_proc import extract_windows
 from optics.io import derive_seed
 from optics.simulator import apply_electronics
@@ -38,7 +37,8 @@ from optics.simulator import apply_electronics
 def recordings(run: Path, seconds: float, n: int, seed: int = 7):
     """(n, 2, N) raw differential volts through the run's masks, (n, N) true forward speed
     of held-out recordings, and (n,) the index of each one's (test split) trajectory."""
-    cfg, model = load_trained_run(run)
+    r = load_run(run)
+    cfg, model = r.config, r.model()
     L = int(round(seconds * 1000))
     trajs, _ = D.load_trajectories(cfg)
     tsplit = D.texture_split(cfg, D.load_textures(cfg))

@@ -23,8 +23,8 @@ import torch
 from codesign import data as D
 from codesign.ablate import HEIGHT_RANGES, _band_mask, seeded_config
 from codesign.config import load_config
+from codesign.run import load_run
 from codesign.train import (
-    load_trained_model,
     machine_description,
     make_split_data,
     predict_split,
@@ -84,7 +84,7 @@ def main(argv=None) -> None:
                 )
                 times.append(_since(t0))
                 if k == args.steps_long:
-                    model = load_trained_model(Path(tmp) / "run")
+                    model = load_run(Path(tmp) / "run").model()
                     sd = make_split_data(ds.windows["train"], model.mask, vcfg, prepared["train"])
                     t0 = _clock()
                     predict_split(model, sd, torch.device("cpu"), seed=0)

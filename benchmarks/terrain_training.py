@@ -32,11 +32,11 @@ import numpy as np
 
 from codesign import data as D
 from codesign.config import load_config
+from codesign.run import load_run
+from codesign.run_folder import has_checkpoint, is_finished
 from codesign.stats import mean_std, paired_delta_rmse_ci, paired_t_ci
 from codesign.train import (
-    CHECKPOINT,
     build_mask,
-    load_trained_model,
     make_split_data,
     predict_split,
     train,
@@ -62,9 +62,9 @@ def test_errors(model, cfg, ds, prepared, seed: int) -> np.ndarray:
 
 def trained(cfg, run_dir: Path, ds, prepared):
     """The model of a run: trained, resumed from its checkpoint, or loaded when finished."""
-    if (run_dir / "metrics.json").exists():
-        return load_trained_model(run_dir)
-    resume = (run_dir / CHECKPOINT).exists()
+    if is_finished(run_dir):
+        return load_run(run_dir).model()
+    resume = has_checkpoint(run_dir)
     return train(cfg, run_dir, resume=resume, dataset=ds, prepared=prepared, progress=False).model
 
 

@@ -36,11 +36,12 @@ Cells and resuming: each (variant, seed[, height range]) cell lives in
 ``DIR/runs/<variant>-s<seed>-<hash>/``, where ``hash`` is the content hash of the cell's
 resolved config (:func:`cell_hash`): a changed config gets a new folder and never reuses a
 stale cell. The folder is a normal training run folder (TCN variants) plus ``cell.json``
-(Table I: test errors per window) and/or ``height_cell.json`` (Table II: errors per test
-range), each written atomically once the cell is complete. Re-running the same command reuses
-complete cells, continues a partly trained one from its ``checkpoint.pt`` (``train(...,
-resume=True)``) and computes the rest. The Table II row at the base height range has the same
-config as Table I's Learned Gabor, hence the same folder: it is trained once.
+(Table I: test errors per window) and/or ``height_cell.json`` (Table II: summaries and
+per-window errors per test range), each written atomically once the cell is complete.
+Re-running the same command reuses complete cells, continues a partly trained one from its
+``checkpoint.pt`` (``train(..., resume=True)``) and computes the rest. The Table II row at
+the base height range has the same config as Table I's Learned Gabor, hence the same folder:
+it is trained once.
 
 Jobs: ``jobs=N`` computes the incomplete cells first in N spawned worker processes of one
 torch thread each (:func:`compute_cells_in_jobs`): each claims a cell with a non-blocking
@@ -87,6 +88,8 @@ from optics.masks import FIXED_GABOR, Mask
 from . import data as D
 from .analytic import AnalyticalDecoder
 from .config import Config, loads_config, recorded_source
+from .run import load_run
+from .run_folder import CHECKPOINT, is_finished, read_metrics
 from .stats import (
     UNRESOLVED,
     WITHIN,
@@ -103,7 +106,6 @@ from .train import (
     SplitData,
     error_stats,
     load_checkpoint,
-    load_trained_model,
     machine_description,
     predict_split,
     restores_torch_threads,
@@ -272,9 +274,9 @@ def train_cell(vcfg: Config, run_dir: Path, ds, prep_fn, progress: bool) -> floa
     """Train the cell's run (or continue it from its checkpoint, which must hold this
     config); nothing when it is finished (``metrics.json``). Returns the training seconds.
     ``prep_fn()`` gives the prepared views of ``ds`` (called only when training)."""
-    if (run_dir / "metrics.json").exists():
-        return float(json.loads((run_dir / "metrics.json").read_text()).get("wall_s", 0.0))
-    ck = run_dir / "checkpoint.pt"
+    if is_finished(run_dir):
+        return float(read_metrics(run_dir).get("wall_s", 0.0))
+    ck = run_dir / CHECKPOINT
     if ck.exists():  # an interrupted cell: the checkpoint must be this config's
         stored = loads_config(load_checkpoint(ck)["config"], f"{ck}:config")
         if cell_hash(stored) != cell_hash(vcfg):
@@ -294,10 +296,6 @@ def predict_run(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config)
         sd = SplitData(windows, None, D.optical_signals(prepared, model.mask, cfg))
     pred, _ = predict_split(model, sd, torch.device("cpu"), seed=derive_seed(cfg.seed, 0, "eval"))
     return pred
-
-
-def _eval_model(model, windows: D.Windows, prepared: D.PreparedSet, cfg: Config) -> dict:
-    return error_stats(predict_run(model, windows, prepared, cfg), windows.target.numpy())
 
 
 def _analytic(cfg: Config, ds: D.Dataset, prep: dict) -> tuple[dict, np.ndarray]:
@@ -328,8 +326,8 @@ def _ablation_cell(key: str, vcfg: Config, out: Path, ds, prep_fn, progress: boo
         extra = {"decoder": decoder, "wall_s": round(time.time() - t0, 2)}
     else:
         wall = train_cell(vcfg, d, ds, prep_fn, progress)
-        m = json.loads((d / "metrics.json").read_text())
-        pred = predict_run(load_trained_model(d), ds.windows["test"], prep_fn()["test"], vcfg)
+        m = read_metrics(d)
+        pred = predict_run(load_run(d).model(), ds.windows["test"], prep_fn()["test"], vcfg)
         extra = {"val": m["val"], "mask": m.get("mask"), "wall_s": wall}
     d.mkdir(parents=True, exist_ok=True)
     cell = {
@@ -361,9 +359,14 @@ def _height_cell(
     if cell is not None and cell["ranges"] == ranges:
         return cell
     wall = train_cell(vcfg, d, ds_r, prep_fn, progress)
-    model = load_trained_model(d)
+    model = load_run(d).model()
     test_sets = test_sets_fn()
-    row = {f"{q:g}": _eval_model(model, w, pq, vcfg) for q, (w, pq) in test_sets.items()}
+    row, errs = {}, {}
+    for q, (w, pq) in test_sets.items():
+        pred, target = predict_run(model, w, pq, vcfg), w.target.numpy()
+        row[f"{q:g}"] = error_stats(pred, target)
+        # per-window errors on every test range: Table II's rows pair window for window
+        errs[f"{q:g}"] = (pred - target).tolist()
     cell = {
         "variant": "learned_gabor",
         "seed": vcfg.seed,
@@ -371,6 +374,7 @@ def _height_cell(
         "run": str(d.relative_to(out)),
         "ranges": ranges,
         "test": row,
+        TEST_ERR: errs,
         "wall_s": wall,
         "computed_on": machine_description(select_device(vcfg)),
     }

@@ -41,7 +41,7 @@ windows is the config's own data set, which ``mvio train --resume`` can continue
 Outputs, written atomically (``curves.json`` and ``curves.md`` after every run that trained
 anything, the figures at the end or on an interruption; ``complete`` in ``curves.json`` and
 the first line of ``curves.md`` say whether every run is done): ``curves.json`` (every run's
-validation curve from its ``log.csv`` through :func:`codesign.train.read_log`, best / last
+validation curve from its ``log.csv`` through :func:`codesign.run_folder.read_log`, best / last
 validation, train, test RMSE with a bootstrap interval over the test windows, wall time,
 every other run's paired test-RMSE difference to the primary schedule's run at its size
 with its interval (:func:`test_differences`), the verdict), ``curves.md`` (the tables and
@@ -77,17 +77,10 @@ from .ablate import (
     train_cell,
 )
 from .config import Config, ConfigError, config_from_dict, recorded_source
+from .run import load_run
+from .run_folder import LOG_FILE, has_checkpoint, is_finished, read_log, read_metrics
 from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
-from .train import (
-    CHECKPOINT,
-    Dist,
-    build_mask,
-    evaluate,
-    load_trained_model,
-    machine_description,
-    make_split_data,
-    read_log,
-)
+from .train import Dist, build_mask, evaluate, machine_description, make_split_data
 
 PAPER_RMSE_M_S = 0.004
 """Held-out speed RMSE of the paper's robot model (Sec. V-C), m/s."""
@@ -356,9 +349,9 @@ def run_state(r: CurveRun) -> str:
     d = r.run_dir
     if (d / CELL_FILE).exists():
         return "done"
-    if (d / "metrics.json").exists():
+    if is_finished(d):
         return "trained"
-    return "partial" if (d / CHECKPOINT).exists() else "new"
+    return "partial" if has_checkpoint(d) else "new"
 
 
 def plan_text(plan: CurvePlan) -> str:
@@ -430,13 +423,13 @@ def _complete(r: CurveRun, data: _Data, progress: bool) -> tuple[dict, str]:
     if cell is None:
         state = run_state(r)
         train_cell(r.config, r.run_dir, ds, lambda: prep, progress)
-        model = load_trained_model(r.run_dir)
+        model = load_run(r.run_dir).model()
         sd = make_split_data(ds.windows["train"], model.mask, r.config, prep["train"])
         fit = evaluate(model, sd, torch.device("cpu"), Dist(), r.config.seed)
         cell = {"key": r.key, "config_hash": h, "train": fit}
         action = {"new": "trained", "partial": "resumed", "trained": "evaluated"}[state]
     else:
-        model = load_trained_model(r.run_dir)
+        model = load_run(r.run_dir).model()
         action = "evaluated"
     test = ds.windows["test"]
     pred = predict_run(model, test, prep["test"], r.config)
@@ -449,10 +442,10 @@ def _complete(r: CurveRun, data: _Data, progress: bool) -> tuple[dict, str]:
 def run_summary(r: CurveRun, out: Path, cell: dict) -> dict:
     """One complete run's row: its validation curve (from ``log.csv``), best / last
     validation, train, test RMSE (m/s) and wall time."""
-    m = json.loads((r.run_dir / "metrics.json").read_text())
+    m = read_metrics(r.run_dir)
     steps, val = read_log(r.run_dir).validation()
     if len(val) == 0:
-        raise CurveError(f"{r.run_dir / 'log.csv'} holds no validation rows")
+        raise CurveError(f"{r.run_dir / LOG_FILE} holds no validation rows")
     i = int(np.argmin(val))
     return {
         "key": r.key,

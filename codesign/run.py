@@ -5,9 +5,11 @@
     run.mask()                              # optics Mask of RUN/mask_params.toml (fixed)
     load_run_decoder("runs/robot")          # load_run("runs/robot").decoder
 
-A run folder is what :func:`codesign.train.train` writes. This module is the only reader of
-it for evaluation, the demo and the mask tools; every piece is required and a missing or
-damaged one raises :class:`RunLoadError` naming the file:
+A run folder is what :func:`codesign.train.train` writes (its file names, writers and the
+readers of its log and metrics: :mod:`codesign.run_folder`). This module is the only loader
+of a trained run, for evaluation, the ablations and curves, the demo, the benchmarks and the
+mask tools (``mvio.runs.trained_design``); every piece is required and a missing or damaged
+one raises :class:`RunLoadError` naming the file:
 
 ======================  ===================================================================
 ``config.toml``         the resolved experiment (TCN architecture, geometry, data)
@@ -27,23 +29,30 @@ import hashlib
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from optics.geometry import SensorGeometry
+from optics.io import derive_seed
 from optics.masks import Mask, MaskParams
 
+from . import data as D
 from .config import Config, load_config
 from .inference import RunDecoder, run_decoder
-from .train import CHECKPOINT, CheckpointError, build_decoder, checkpoint_from_bytes
+from .run_folder import RUN_FILES
+from .train import (
+    CheckpointError,
+    CodesignModel,
+    build_decoder,
+    build_mask,
+    checkpoint_from_bytes,
+    make_split_data,
+    seeded_generator,
+)
 
-CONFIG_FILE = "config.toml"
-MASK_FILE = "mask_params.toml"
-SPLIT_FILE = "split.json"
-RUN_FILES = (CONFIG_FILE, CHECKPOINT, MASK_FILE, SPLIT_FILE)
 MASK_AGREEMENT_REL = 1e-6
 """Largest relative difference between mask_params.toml and the checkpoint's masks."""
 
@@ -65,6 +74,8 @@ class TrainedRun:
         config: the resolved experiment config.
         checkpoint_sha256: sha256 of ``checkpoint.pt``'s bytes.
         masks_sha256: :func:`mask_params_sha256` of ``masks``.
+        mask_state: the checkpoint's mask state dict (:meth:`model` loads it into the
+            config's mask).
     """
 
     run_dir: Path
@@ -75,6 +86,7 @@ class TrainedRun:
     config: Config
     checkpoint_sha256: str
     masks_sha256: str
+    mask_state: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -83,6 +95,17 @@ class TrainedRun:
     def mask(self) -> Mask:
         """A fresh, fixed (not learnable) optics Mask of the run's masks."""
         return Mask(self.masks, learnable=False)
+
+    def model(self) -> CodesignModel:
+        """The run's mask and decoder as it trained them (evaluation mode): the config's
+        mask (learnable where the run learned it) holding the checkpoint's state, and
+        :attr:`decoder`'s network (the same module, on its device)."""
+        if self.mask_state is None:
+            raise RunLoadError(f"{self.name!r}: loaded without the checkpoint's mask state")
+        mask = build_mask(self.config)
+        mask.load_state_dict(self.mask_state)
+        tcn = self.decoder.tcn
+        return CodesignModel(tcn, mask.to(tcn.input_scale.device), self.config).eval()
 
 
 def mask_params_sha256(mp: MaskParams) -> str:
@@ -197,6 +220,7 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
         config=cfg,
         checkpoint_sha256=hashlib.sha256(data).hexdigest(),
         masks_sha256=mask_params_sha256(masks),
+        mask_state=ckpt["mask"],
     )
 
 
@@ -204,6 +228,29 @@ def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") ->
     """The decoder of a run folder: ``load_run(run_dir, device).decoder`` (the one loader;
     it validates every file of the run)."""
     return load_run(run_dir, device).decoder
+
+
+def heldout_windows(
+    run_dir: str | Path, split: str = "test", batch: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """A run's held-out windows as its decoder saw them in the final evaluation: (B, 2, T)
+    zero-mean (s_cos, s_sin) volts through the run's learned masks, the electronics noise
+    drawn as :func:`evaluate` draws it (same seed, same batches), and the targets (B,) m/s.
+    Decoding them gives metrics.json's errors (single-process runs)."""
+    if split not in D.SPLITS:
+        raise ValueError(f"split must be one of {list(D.SPLITS)}, got {split!r}")
+    run = load_run(run_dir)
+    cfg, model = run.config, run.model()
+    ds = D.build_dataset(cfg, splits=(split,))
+    sd = make_split_data(ds.windows[split], model.mask, cfg, desc=f"prepare {split}")
+    g = seeded_generator(derive_seed(cfg.seed, 0, "eval"), torch.device("cpu"))
+    out = []
+    with torch.no_grad():
+        for i0 in range(0, len(sd), batch):
+            idx = torch.arange(i0, min(len(sd), i0 + batch))
+            x = D.to_windows(model.optical(sd.source(idx)), cfg.electronics, generator=g)
+            out.append(x.numpy())
+    return np.concatenate(out), sd.windows.target.numpy().astype(np.float64)
 
 
 def fab_speed_decoder(decoder: RunDecoder) -> Callable[[np.ndarray, np.ndarray, float], np.ndarray]:

@@ -1,16 +1,8 @@
 """Joint training of the film masks and the TCN through the differentiable simulator.
 
-``train(cfg, out_dir)`` runs one experiment and fills the run folder (the layout others read):
-
-=========================  ================================================================
-``config.toml``            the resolved config (every field; ``[geometry]`` = SensorGeometry)
-``split.json``             textures, trajectories and windows of train / val / test
-``mask_params.toml``       the (learned) masks, :meth:`optics.masks.MaskParams.save`
-``checkpoint.pt``          latest checkpoint (atomic); ``checkpoint_step<N>.pt`` if kept
-``log.csv``                one row per ``log_every`` steps (+ validation rows per epoch)
-``tb/``                    TensorBoard events (loss, RMSE, learning rates, mask parameters)
-``metrics.json``           held-out (test) and validation RMSE / MAE in m/s, cost, machine
-=========================  ================================================================
+``train(cfg, out_dir)`` runs one experiment and fills the run folder (its files, their names,
+writers and readers: :mod:`codesign.run_folder`; the trained run is loaded back by
+:func:`codesign.run.load_run`).
 
 Reproducibility: every random draw of step ``n`` (batch order of its epoch, reversal flags,
 electronics noise, dropout) comes from generators seeded by (seed, rank, epoch / step), so
@@ -27,8 +19,6 @@ and validation / test errors are summed over all processes.
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import os
 import platform
@@ -42,36 +32,30 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from optics.io import atomic_write_bytes, atomic_write_text, derive_seed, locks_output_dir
+from optics.io import atomic_write_bytes, derive_seed, locks_output_dir
 from optics.masks import Mask
 from optics.simulator import PreparedViews, signals_from_prepared
 
 from . import data as D
 from .config import Config, loads_config
+from .run_folder import (
+    CHECKPOINT,
+    CONFIG_FILE,
+    METRICS_FILE,
+    RunLog,
+    TrainError,
+    is_finished,
+    kept_checkpoint_name,
+    write_config,
+    write_masks,
+    write_metrics,
+    write_split,
+)
 from .streaming import StreamingDecoder
 from .streaming import describe as describe_streaming
 from .tcn import TCN, describe, gaussian_nll, mse_loss
 
-CHECKPOINT = "checkpoint.pt"
 _CPU = torch.device("cpu")
-LOG_FIELDS = (
-    "step",
-    "epoch",
-    "loss",
-    "rmse",
-    "lr",
-    "mask_lr",
-    "xi0",
-    "sigma",
-    "alpha",
-    "val_rmse",
-    "val_mae",
-    "elapsed_s",
-)
-
-
-class TrainError(RuntimeError):
-    """A run that cannot start or continue (names the folder and why)."""
 
 
 # ------------------------------------------------------------------------------ model
@@ -444,11 +428,8 @@ def make_split_data(
 
 
 # --------------------------------------------------------------------------- evaluation
-def _seed(*parts) -> int:
-    return derive_seed(*parts)
-
-
-def _generator(seed: int, device: torch.device) -> torch.Generator:
+def seeded_generator(seed: int, device: torch.device) -> torch.Generator:
+    """A torch generator seeded ``seed`` (on a CUDA device, else the CPU)."""
     g = torch.Generator(device=device if device.type == "cuda" else "cpu")
     g.manual_seed(seed)
     return g
@@ -460,7 +441,7 @@ def predict_split(
     """(speed, logvar) for every window of a split, with seeded electronics noise."""
     was = model.training
     model.eval()
-    g = _generator(seed, _CPU)
+    g = seeded_generator(seed, _CPU)
     sp, lv = [], []
     with torch.no_grad():
         for i0 in range(0, len(sd), batch):
@@ -483,7 +464,7 @@ def error_stats(pred: np.ndarray, target: np.ndarray) -> dict:
 
 def evaluate(model: CodesignModel, sd: SplitData, device, d: Dist, seed: int) -> dict:
     """RMSE / MAE over a split, summed over all processes."""
-    pred, _ = predict_split(model, sd, device, seed=_seed(seed, d.rank, "eval"))
+    pred, _ = predict_split(model, sd, device, seed=derive_seed(seed, d.rank, "eval"))
     e = pred - sd.windows.target.numpy()
     acc = torch.tensor([float(np.sum(e**2)), float(np.sum(np.abs(e))), float(e.size)])
     acc = _all_reduce(acc.double(), d)
@@ -565,111 +546,6 @@ def _rng_state(device: torch.device) -> dict:
     return st
 
 
-# ------------------------------------------------------------------------------ logging
-class RunLog:
-    """log.csv (append, truncated to the resumed step) + TensorBoard, rank 0 only."""
-
-    def __init__(self, out: Path, step0: int, enabled: bool):
-        self.enabled = enabled
-        self.path = out / "log.csv"
-        self.tb = None
-        if not enabled:
-            return
-        rows = []
-        if step0 > 0 and self.path.exists():
-            with open(self.path, newline="") as fh:
-                rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step0]
-        with open(self.path, "w", newline="") as fh:
-            w = csv.DictWriter(fh, LOG_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.tb = SummaryWriter(str(out / "tb"), purge_step=step0 if step0 else None)
-        except ImportError:  # tensorboard is a declared dependency; keep training without
-            self.tb = None
-
-    def row(self, **kw) -> None:
-        if not self.enabled:
-            return
-        with open(self.path, "a", newline="") as fh:
-            csv.DictWriter(fh, LOG_FIELDS).writerow({k: kw.get(k, "") for k in LOG_FIELDS})
-        if self.tb is not None:
-            step = kw["step"]
-            for k in ("loss", "rmse", "lr", "mask_lr", "xi0", "sigma", "alpha"):
-                v = kw.get(k)
-                if v not in (None, "") and not (isinstance(v, float) and math.isnan(v)):
-                    self.tb.add_scalar(f"train/{k}", v, step)
-            for k in ("val_rmse", "val_mae"):
-                if kw.get(k) not in (None, ""):
-                    self.tb.add_scalar(f"val/{k[4:]}", kw[k], step)
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.flush()
-            self.tb.close()
-
-
-@dataclass(frozen=True)
-class TrainLog:
-    """A run's ``log.csv`` as columns (:func:`read_log`).
-
-    Attributes:
-        path: the file read.
-        columns: every :data:`LOG_FIELDS` column as a float64 array, one entry per row, NaN
-            where the row leaves the cell empty (``val_rmse`` / ``val_mae`` outside the
-            end-of-epoch rows, ``mask_lr`` without learned masks).
-    """
-
-    path: Path
-    columns: dict[str, np.ndarray]
-
-    def __len__(self) -> int:
-        return len(self.columns["step"])
-
-    @property
-    def steps(self) -> np.ndarray:
-        return self.columns["step"].astype(np.int64)
-
-    def validation(self) -> tuple[np.ndarray, np.ndarray]:
-        """(steps, validation RMSE in m/s) of the rows that hold a validation (one per
-        epoch), in the file's order."""
-        keep = ~np.isnan(self.columns["val_rmse"])
-        return self.steps[keep], self.columns["val_rmse"][keep]
-
-
-def read_log(run_dir: str | Path) -> TrainLog:
-    """Read the ``log.csv`` that :class:`RunLog` writes in a run folder (the one reader of
-    that file). Raises :class:`TrainError` naming the file when it is missing, its header is
-    not :data:`LOG_FIELDS`, or a cell is not a number (with its line and column)."""
-    path = Path(run_dir) / "log.csv"
-    if not path.is_file():
-        raise TrainError(f"no training log at {str(path)!r}")
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None or tuple(header) != LOG_FIELDS:
-            raise TrainError(
-                f"{str(path)!r} is not a training log: header {header!r}, expected "
-                f"{list(LOG_FIELDS)}"
-            )
-        cols: dict[str, list[float]] = {k: [] for k in LOG_FIELDS}
-        for line, row in enumerate(reader, start=2):
-            if len(row) != len(LOG_FIELDS):
-                raise TrainError(
-                    f"{str(path)!r} line {line}: {len(row)} cells, expected {len(LOG_FIELDS)}"
-                )
-            for k, v in zip(LOG_FIELDS, row):
-                try:
-                    cols[k].append(float(v) if v != "" else math.nan)
-                except ValueError:
-                    raise TrainError(
-                        f"{str(path)!r} line {line}: {k} = {v!r} is not a number"
-                    ) from None
-    return TrainLog(path, {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()})
-
-
 # ------------------------------------------------------------------------------ train
 @dataclass
 class TrainResult:
@@ -741,8 +617,8 @@ def train(
     if stop_after_steps is not None and stop_after_steps < 1:
         raise TrainError(f"stop after {stop_after_steps} steps: must be >= 1")
     if resume:
-        if (out / "metrics.json").exists():
-            raise TrainError(f"{out} is a finished run (metrics.json): nothing to resume")
+        if is_finished(out):
+            raise TrainError(f"{out} is a finished run ({METRICS_FILE}): nothing to resume")
         ckpt = load_checkpoint(out / CHECKPOINT)
         stored = loads_config(ckpt["config"], f"{out / CHECKPOINT}:config")
         cfg = stored
@@ -758,13 +634,13 @@ def train(
                 f"{out} already holds a run (checkpoint.pt); use --resume to continue it or "
                 "choose a new output folder"
             )
-        if (out / "metrics.json").exists():
+        if is_finished(out):
             if not overwrite:
                 raise TrainError(
                     f"{out} holds a metrics.json (a finished result) but no checkpoint; "
                     "choose a new output folder or pass --overwrite to replace it"
                 )
-            (out / "metrics.json").unlink()
+            (out / METRICS_FILE).unlink()
         cfg = cfg.resolved()
     device = select_device(cfg)
     d = init_distributed(device)
@@ -810,7 +686,7 @@ def train(
         with torch.no_grad():
             opt0 = train_sd.source(torch.arange(n0))
             opt0 = signals_from_prepared(opt0, mask, cfg.optics) if learned else opt0
-            x0 = D.to_windows(opt0, cfg.electronics, generator=_generator(cfg.seed, _CPU))
+            x0 = D.to_windows(opt0, cfg.electronics, generator=seeded_generator(cfg.seed, _CPU))
         stats = torch.tensor(
             [float(x0.double().pow(2).mean()), float(train_sd.windows.target.abs().max())],
             dtype=torch.float64,
@@ -868,8 +744,8 @@ def train(
         torch.set_rng_state(ckpt["rng"]["torch"])
     if d.main:
         if not resume:
-            cfg.save(out / "config.toml")
-            atomic_write_text(out / "split.json", ds.split_json())
+            write_config(out, cfg)
+            write_split(out, ds.split_json())
         print(describe_decoder(model.tcn))
         print(
             f"mask: {mask.kind}, {'learned' if learned else 'fixed'}; data: "
@@ -898,8 +774,8 @@ def train(
         }
         save_checkpoint(out / CHECKPOINT, state)
         if tr.keep_checkpoints and not final:
-            save_checkpoint(out / f"checkpoint_step{step:07d}.pt", state)
-        model.mask.to_params().save(out / "mask_params.toml")
+            save_checkpoint(out / kept_checkpoint_name(step), state)
+        write_masks(out, model.mask.to_params())
 
     pbar = tqdm(
         total=total, initial=step, desc=f"train {cfg.name}", disable=not (progress and d.main)
@@ -911,14 +787,14 @@ def train(
             epoch, k = divmod(step, spe)
             perm = torch.randperm(
                 len(train_sd),
-                generator=_generator(_seed(cfg.seed, d.rank, epoch, "perm"), torch.device("cpu")),
+                generator=seeded_generator(derive_seed(cfg.seed, d.rank, epoch, "perm"), _CPU),
             )
             idx = perm[k * tr.batch_size : (k + 1) * tr.batch_size]
             if len(idx) == 0:
                 idx = perm[: tr.batch_size]
-            g_cpu = _generator(_seed(cfg.seed, d.rank, step, "flip"), torch.device("cpu"))
-            g_noise = _generator(_seed(cfg.seed, d.rank, step, "noise"), _CPU)
-            torch.manual_seed(_seed(cfg.seed, d.rank, step, "dropout"))
+            g_cpu = seeded_generator(derive_seed(cfg.seed, d.rank, step, "flip"), _CPU)
+            g_noise = seeded_generator(derive_seed(cfg.seed, d.rank, step, "noise"), _CPU)
+            torch.manual_seed(derive_seed(cfg.seed, d.rank, step, "dropout"))
             flip = D.reversal_flags(len(idx), cfg.data.reverse_prob, g_cpu)
             if ends is None:
                 target = D.targets(train_sd.windows, idx, flip).to(device)
@@ -1015,54 +891,13 @@ def _finish(cfg, out, model, splits, device, d: Dist, ds, step, t_start, evaluat
         metrics["ddp"] = {"rank_fingerprints": fps, "in_sync": len(set(fps)) == 1}
     metrics["wall_s"] = round(time.time() - t_start, 2)
     if d.main:
-        atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))
+        write_metrics(out, metrics)
         if "test" in metrics:
             print(
                 f"held-out test: RMSE {metrics['test']['rmse_m_s']:.4f} m/s, MAE "
                 f"{metrics['test']['mae_m_s']:.4f} m/s over {metrics['test']['n']} windows"
             )
     return metrics
-
-
-def load_trained_run(
-    run_dir: str | Path, device: str | torch.device = "cpu"
-) -> tuple[Config, CodesignModel]:
-    """The config and the mask + decoder of a finished (or checkpointed) run (eval mode)."""
-    run = Path(run_dir)
-    ckpt = load_checkpoint(run / CHECKPOINT)
-    cfg = loads_config(ckpt["config"], f"{run / CHECKPOINT}:config")
-    mask = build_mask(cfg)
-    mask.load_state_dict(ckpt["mask"])
-    tcn = build_decoder(cfg)
-    tcn.load_state_dict(ckpt["model"])
-    return cfg, CodesignModel(tcn.to(device), mask.to(device), cfg).eval()
-
-
-def load_trained_model(run_dir: str | Path, device: str | torch.device = "cpu") -> CodesignModel:
-    """The mask + decoder of a finished (or checkpointed) run, in evaluation mode."""
-    return load_trained_run(run_dir, device)[1]
-
-
-def heldout_windows(
-    run_dir: str | Path, split: str = "test", batch: int = 64
-) -> tuple[np.ndarray, np.ndarray]:
-    """A run's held-out windows as its decoder saw them in the final evaluation: (B, 2, T)
-    zero-mean (s_cos, s_sin) volts through the run's learned masks, the electronics noise
-    drawn as :func:`evaluate` draws it (same seed, same batches), and the targets (B,) m/s.
-    Decoding them gives metrics.json's errors (single-process runs)."""
-    if split not in D.SPLITS:
-        raise ValueError(f"split must be one of {list(D.SPLITS)}, got {split!r}")
-    cfg, model = load_trained_run(run_dir)
-    ds = D.build_dataset(cfg, splits=(split,))
-    sd = make_split_data(ds.windows[split], model.mask, cfg, desc=f"prepare {split}")
-    g = _generator(_seed(cfg.seed, 0, "eval"), _CPU)
-    out = []
-    with torch.no_grad():
-        for i0 in range(0, len(sd), batch):
-            idx = torch.arange(i0, min(len(sd), i0 + batch))
-            x = D.to_windows(model.optical(sd.source(idx)), cfg.electronics, generator=g)
-            out.append(x.numpy())
-    return np.concatenate(out), sd.windows.target.numpy().astype(np.float64)
 
 
 @locks_output_dir("out_dir")
@@ -1086,13 +921,13 @@ def resume_training(
     from .config import load_config
 
     out = Path(out_dir)
-    if (out / "metrics.json").exists():
+    if is_finished(out):
         return None
     if not (out / CHECKPOINT).is_file():
         raise ValueError(f"nothing to resume in {str(out)!r}: no {CHECKPOINT}")
     if overwrite:
         raise ValueError("--overwrite starts a new run: it cannot go with --resume")
-    stored = load_config(out / "config.toml")
+    stored = load_config(out / CONFIG_FILE)
     bad = refuse(stored) if refuse is not None else []
     if bad:
         raise ValueError(

@@ -78,32 +78,25 @@ def read_artwork_design(path: Path) -> Design:
     return design_from_metadata(read_artwork(path).metadata, path)
 
 
-def load_design(
-    *, run: str | Path | None = None, params: str | Path | None = None, h_nom_m: float | None = None
-) -> Design:
-    """Mask parameters and geometry from a run folder or a mask TOML (or an exported SVG)."""
-    if (run is None) == (params is None):
-        raise ValueError("give exactly one of a run folder or a mask parameter file")
-    geo = None
+def load_design(*, params: str | Path, h_nom_m: float | None = None) -> Design:
+    """Mask parameters and geometry from a mask TOML (its ``[mask]`` and optional
+    ``[geometry]`` tables) or an exported SVG / PDF / GDSII. A trained run folder is not
+    read here: its design comes with its decoder as a :class:`TrainedDesign`
+    (:func:`mvio.runs.trained_design`, ``--run``)."""
     proc = None
-    if run is not None:
-        run = Path(run)
-        if not run.is_dir():
-            raise FileNotFoundError(f"run folder not found: {str(run)!r}")
-        mp = MaskParams.load(run / "mask_params.toml")
-        geo = load_geometry_table(run / "config.toml")
-        source = str(run / "mask_params.toml")
+    p = Path(params)
+    if p.is_dir():
+        raise ValueError(
+            f"{str(p)!r} is a folder, not a mask parameter file; a trained run folder is "
+            "read with --run"
+        )
+    if p.suffix.lower() in (".svg", ".pdf", ".gds"):
+        d = read_artwork_design(p)
+        mp, geo, proc, source = d.params, d.geometry, d.process, d.source
     else:
-        p = Path(params)
-        if p.is_dir():
-            return load_design(run=p, h_nom_m=h_nom_m)
-        if p.suffix.lower() in (".svg", ".pdf", ".gds"):
-            d = read_artwork_design(p)
-            mp, geo, proc, source = d.params, d.geometry, d.process, d.source
-        else:
-            mp = MaskParams.load(p)
-            geo = load_geometry_table(p)
-            source = str(p)
+        mp = MaskParams.load(p)
+        geo = load_geometry_table(p)
+        source = str(p)
     geo = geo or SensorGeometry()
     if h_nom_m is not None:
         geo = geo.replace(h_nom_m=float(h_nom_m))

@@ -398,7 +398,7 @@ def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tupl
 
 def _training_curve(out: Path) -> None:
     """PNG of the learned run's loss and speed RMSE against step (from its log.csv)."""
-    from codesign.train import read_log
+    from codesign.run_folder import read_log
 
     run = _learned_run(out)
     if not (run / "log.csv").exists():

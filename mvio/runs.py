@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from codesign.run import MASK_FILE, fab_speed_decoder, load_run
+from codesign.run import fab_speed_decoder, load_run
+from codesign.run_folder import MASK_FILE
 from mask_fab.export import Design, TrainedDesign
 
 

@@ -10,7 +10,8 @@ from codesign import curves as C
 from codesign import data as D
 from codesign.ablate import cell_hash
 from codesign.config import load_config
-from codesign.train import TrainError, read_log, resume_training, train
+from codesign.run_folder import TrainError, read_log
+from codesign.train import resume_training, train
 
 # ------------------------------------------------------------------ the verdict, pure
 W4 = (375, 750, 1500, 3000)

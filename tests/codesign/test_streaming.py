@@ -21,7 +21,7 @@ from codesign.onnx_export import (
     graph_cost,
     quantize_onnx,
 )
-from codesign.run import load_run_decoder
+from codesign.run import heldout_windows, load_run, load_run_decoder
 from codesign.streaming import (
     StreamingDecoder,
     StreamingSettings,
@@ -31,7 +31,7 @@ from codesign.streaming import (
     features,
 )
 from codesign.tcn import TCN, TCNSettings
-from codesign.train import heldout_windows, train
+from codesign.train import train
 from mvio.cli import main as mvio
 
 
@@ -410,14 +410,13 @@ def test_stream_benchmark_records_only_held_out_trajectories(run):
     from pathlib import Path
 
     from codesign import data as D
-    from codesign.train import load_trained_run
 
     path = Path(__file__).parents[2] / "benchmarks" / "decoder_stream.py"
     spec = importlib.util.spec_from_file_location("decoder_stream_bench", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     x, speed, traj = bench.recordings(run, 1.5, 3)
-    cfg, _ = load_trained_run(run)
+    cfg = load_run(run).config
     trajs, _ = D.load_trajectories(cfg)
     test = D.trajectory_split(cfg, len(trajs))["test"]
     assert x.shape == (3, 2, 1500) and speed.shape == (3, 1500)

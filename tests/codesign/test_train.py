@@ -12,10 +12,10 @@ import torch
 from codesign import data as D
 from codesign.config import load_config
 from codesign.run import load_run_decoder
+from codesign.run_folder import TrainError
 from codesign.tcn import TCN, gaussian_nll
 from codesign.train import (
     CodesignModel,
-    TrainError,
     build_mask,
     load_checkpoint,
     train,
@@ -242,7 +242,7 @@ def test_read_log_gives_every_column_of_log_csv(run):
     import csv
     import math
 
-    from codesign.train import LOG_FIELDS, read_log
+    from codesign.run_folder import LOG_FIELDS, read_log
 
     out, res = run
     log = read_log(out)
@@ -261,7 +261,7 @@ def test_read_log_gives_every_column_of_log_csv(run):
 
 @pytest.mark.slow
 def test_read_log_names_the_file_and_the_bad_cell(run, tmp_path):
-    from codesign.train import read_log
+    from codesign.run_folder import read_log
 
     with pytest.raises(TrainError, match="no training log at .*log.csv"):
         read_log(tmp_path)

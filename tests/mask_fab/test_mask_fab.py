@@ -371,27 +371,27 @@ def test_cli_export_blocks_on_hard_failure_unless_forced(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_run_folder_geometry_and_h_nom_override(tmp_path, capsys):
-    run = tmp_path / "run"
-    run.mkdir()
-    MaskParams(xi0=5.0).save(run / "mask_params.toml")
-    (run / "config.toml").write_text("[geometry]\nh_nom_m = 0.2\n")
-    d = load_design(run=run)
+def test_mask_file_geometry_and_h_nom_override(tmp_path, capsys):
+    # a mask TOML's [geometry] table; a trained run folder is read through codesign.run's
+    # loader (--run, mvio.runs.trained_design: tests/codesign/test_run_loader.py), not here
+    mp = tmp_path / "mask_params.toml"
+    MaskParams(xi0=5.0).save(mp)
+    mp.write_text(mp.read_text() + "\n[geometry]\nh_nom_m = 0.2\n")
+    d = load_design(params=mp)
     assert d.geometry.h_nom_m == 0.2 and d.params.xi0 == 5.0
-    assert load_design(run=run, h_nom_m=0.05).geometry.h_nom_m == 0.05
-    (run / "config.toml").unlink()
-    assert load_design(run=run).geometry.h_nom_m == SensorGeometry().h_nom_m
+    assert load_design(params=mp, h_nom_m=0.05).geometry.h_nom_m == 0.05
+    bare = tmp_path / "bare.toml"
+    MaskParams(xi0=5.0).save(bare)
+    assert load_design(params=bare).geometry.h_nom_m == SensorGeometry().h_nom_m
+    with pytest.raises(ValueError, match="--run"):
+        load_design(params=tmp_path)
     out = tmp_path / "m.pdf"
-    # (--run needs a trained run: tests/codesign/test_run_loader.py; here the folder's mask file)
-    mp = str(run / "mask_params.toml")
-    argv = ["export-mask", "--params", mp, "--process", "inkjet", "--out", str(out)]
+    argv = ["export-mask", "--params", str(bare), "--process", "inkjet", "--out", str(out)]
     assert _mvio([*argv, "--h-nom-m", "0.2", "--mc-samples", "2"]) == 0
     assert out.read_bytes().startswith(b"%PDF-1.4")
-    lay = make_layout(load_design(run=run, h_nom_m=0.2), load_process("inkjet"))
+    lay = make_layout(load_design(params=bare, h_nom_m=0.2), load_process("inkjet"))
     assert any("h_nom=200.00 mm" in t.text for t in lay.texts)
     assert math.isclose(lay.geometry.pattern_offset_m[0, 0], 0.0095 * 11.4 / 211.4)
-    with pytest.raises(FileNotFoundError):
-        load_design(run=tmp_path / "missing")
     assert Path(out).stat().st_size > 1000
 
 
