@@ -7,17 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from codesign.ablate import (
-    VARIANTS,
-    AblationError,
-    JobError,
-    ablate,
-    ablation_markdown,
-    ablation_run,
-    cell_dir,
-    cell_hash,
-    seeded_config,
-)
+from codesign.ablate import ablate, ablation_run
+from codesign.ablation_tables import ablation_markdown
+from codesign.cells import AblationError, JobError, cell_dir, cell_hash
 from codesign.config import load_config
 from codesign.stats import (
     UNRESOLVED,
@@ -31,6 +23,7 @@ from codesign.stats import (
     t_ci,
 )
 from codesign.train import train
+from codesign.variants import VARIANTS, seeded_config
 from optics.masks import MaskParams
 
 # slow: every test but a few reads the module's ablation (the `result` fixture trains its cells)
@@ -384,7 +377,7 @@ def test_a_subset_table_has_blank_rows_only_between_groups_it_shows(result):
 # ----------------------------------------------------------------------------- publishing
 def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result, tmp_path):
     from codesign import paper
-    from codesign.ablate import compare
+    from codesign.ablation_tables import compare
     from codesign.published import PublishError, publish, rebuild_ablation
 
     out, res = result
@@ -422,6 +415,20 @@ def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result,
     assert "| Fixed Gabors | 0.076 |" in md
     hs = json.loads((dest / "height.json").read_text())
     assert hs["ranges"] == [0.0, 0.5] and hs["rows"]["0"]["paper_rmse_m_s"]["0.5"] == 1.542
+    # Table II rows pair against the h_nom row window for window on each test range
+    assert hs["rows"]["0"]["vs_h_nom"] == {"0": None, "0.5": None}
+    h = res["height"]["rows"]
+    for q in ("0", "0.5"):
+        pair = hs["rows"]["0.5"]["vs_h_nom"][q]
+        ea = np.array([h["0.5"]["seeds"][s]["test_err_m_s"][q] for s in ("0", "1")])
+        eb = np.array([h["0"]["seeds"][s]["test_err_m_s"][q] for s in ("0", "1")])
+        # the per-window errors are those the row's RMSE summarises
+        assert np.sqrt(np.mean(ea[0] ** 2)) == pytest.approx(
+            h["0.5"]["seeds"]["0"]["test"][q]["rmse_m_s"]
+        )
+        est = np.mean(np.sqrt((ea**2).mean(1)) - np.sqrt((eb**2).mean(1)))
+        assert pair["windows_ci"]["estimate"] == pytest.approx(est)
+    assert "minus the h_nom row" in (dest / "height.md").read_text()
     # a study without finished_utc (running or interrupted) is refused, and nothing written
     (tmp_path / "running").mkdir()
     unfinished = {k: v for k, v in res.items() if k != "finished_utc"}
