@@ -653,15 +653,36 @@ def evaluate_trajectory(
 
 
 # ------------------------------------------------------------------------------- tables
+def _decimals(x: float) -> int:
+    """Two decimals, or as many as two significant digits need for a value that would round
+    to 0.00 (an ATE of 3 mm reads 0.0031, not a measured zero)."""
+    ax = abs(float(x))
+    if ax == 0 or ax >= 0.005:
+        return 2
+    return max(2, 1 - math.floor(math.log10(ax)))
+
+
 def _mean_std(vals) -> str:
     """Mean ± sample standard deviation over trajectories; one trajectory has no spread to
-    show (a "± 0.00" would read as a measured zero), so its cell says so."""
+    show (a "± 0.00" would read as a measured zero), so its cell says so. A value that would
+    round to 0.00 gets two significant digits."""
     v = np.asarray([x for x in vals if x is not None and np.isfinite(x)], dtype=np.float64)
     if v.size == 0:
         return "n/a"
     if v.size == 1:
-        return f"{v[0]:.2f} (1 run)"
-    return f"{v.mean():.2f} ± {v.std(ddof=1):.2f}"
+        return f"{v[0]:.{_decimals(v[0])}f} (1 run)"
+    d = _decimals(v.mean())
+    return f"{v.mean():.{d}f} ± {v.std(ddof=1):.{d}f}"
+
+
+def _spread_note(counts) -> str:
+    """What the cells hold, from the number of trajectories behind them."""
+    counts = [c for c in counts if c]
+    if counts and min(counts) >= 2:
+        return "mean ± std over trajectories"
+    if counts and max(counts) <= 1:
+        return "one trajectory: single values, no spread"
+    return "mean ± std where there are two or more trajectories, else the single value"
 
 
 def _ate_key(aligned: bool) -> str:
@@ -669,10 +690,12 @@ def _ate_key(aligned: bool) -> str:
 
 
 def table3_markdown(records: list[dict], rates, aligned: bool = ATE_ALIGN_DEFAULT) -> str:
-    """Table III (Minimalist Odometry Performance) in the paper's layout."""
+    """Table III (Minimalist Odometry Performance) in the paper's layout; an environment
+    without trajectories is left out (the caption says so)."""
     rows = [("Encoders", "encoders"), ("Encoders + IMU", "encoders_imu")]
     rows += [(f"4-Pixel + IMU ({_rate_label(r)})", f"ours_{r}hz") for r in rates]
-    envs = ("indoor", "outdoor")
+    n = {env: sum(r["environment"] == env for r in records) for env in ("indoor", "outdoor")}
+    envs = tuple(e for e in ("indoor", "outdoor") if n[e]) or ("indoor", "outdoor")
     cells: dict = {}
     for _, key in rows:
         for env in envs:
@@ -685,16 +708,23 @@ def table3_markdown(records: list[dict], rates, aligned: bool = ATE_ALIGN_DEFAUL
         for j in (0, 1):
             means = {k: np.mean(cells[(k, env)][j]) for _, k in rows if len(cells[(k, env)][j])}
             best[(env, j)] = min(means, key=means.get) if means else None
-    n = {env: sum(r["environment"] == env for r in records) for env in envs}
     kind = "aligned as evo_ape -a" if aligned else "unaligned"
+    missing = [e for e in ("indoor", "outdoor") if e not in envs]
+    counts = (
+        f"{n[envs[0]]} {envs[0]} {'trajectory' if n[envs[0]] == 1 else 'trajectories'}, "
+        f"none {missing[0]}"
+        if missing
+        else f"{n['indoor']} indoor, {n['outdoor']} outdoor trajectories"
+    )
     lines = [
         "**Table III. Minimalist Odometry Performance** (synthetic suite; "
-        f"{n['indoor']} indoor, {n['outdoor']} outdoor trajectories; ATE {kind}, "
-        "mean ± std over trajectories)",
+        f"{counts}; ATE in m, "
+        f"{kind}; drift in % of the path length; {_spread_note(n[e] for e in envs)})",
         "",
-        "| Method | Indoor ATE (m) ↓ | Indoor Drift (%) ↓ | Outdoor ATE (m) ↓ | "
-        "Outdoor Drift (%) ↓ |",
-        "|:--|:-:|:-:|:-:|:-:|",
+        "| Method | "
+        + " | ".join(f"{e.capitalize()} ATE (m) ↓ | {e.capitalize()} Drift (%) ↓" for e in envs)
+        + " |",
+        "|:--|" + ":-:|:-:|" * len(envs),
     ]
     for label, key in rows:
         out = [label]
@@ -710,28 +740,44 @@ def _rate_label(rate: int) -> str:
     return "1 kHz" if rate == 1000 else f"{rate} Hz"
 
 
-def table4_markdown(records: list[dict], resolutions, aligned: bool = ATE_ALIGN_DEFAULT) -> str:
-    """Table IV (Comparison with Camera-Based Optical Flow) in the paper's layout."""
+def table4_markdown(
+    records: list[dict],
+    resolutions,
+    aligned: bool = ATE_ALIGN_DEFAULT,
+    omit_not_run: bool = False,
+) -> str:
+    """Table IV (Comparison with Camera-Based Optical Flow) in the paper's layout.
+
+    ``omit_not_run``: leave out the resolutions this suite did not run and name them in one
+    line under the table (the demo's report); by default they stay, marked "not run", so
+    the table keeps every row of the paper's."""
     flow = [r for r in records if r.get("flow")]
     seg = [r["flow"]["segment_s"][1] - r["flow"]["segment_s"][0] for r in flow]
     rate = flow[0]["flow"]["ours"]["rate_hz"] if flow else FLOW_RATE_OURS_HZ
     kind = "aligned as evo_ape -a" if aligned else "unaligned"
+    n = len(flow)
     lines = [
         "**Table IV. Comparison with Camera-Based Optical Flow** (synthetic indoor suite; "
-        f"{len(flow)} trajectories, evaluated on segments of {np.mean(seg) if seg else 0:.0f} s "
-        "at the start of each run (rendering and block matching at high resolutions is "
-        f"slow); flow at 30 fps with the same gyro; ours at {rate} Hz on the same segments; "
-        f"ATE {kind}, mean ± std)",
+        f"{n} {'trajectory' if n == 1 else 'trajectories'}, evaluated on segments of "
+        f"{np.mean(seg) if seg else 0:.0f} s at the start of each run (rendering and block "
+        f"matching at high resolutions is slow); flow at 30 fps with the same gyro; ours at "
+        f"{rate} Hz on the same segments; ATE in m, {kind}; drift in % of the path length; "
+        f"{_spread_note([n])})",
         "",
         "| Resolution | Meas. / s ↓ | ATE (m) ↓ | Drift (%) ↓ |",
         "|:--|--:|:-:|:-:|",
     ]
+    ran = {int(x) for x in resolutions} if flow else set()
+    not_run = []
     for res in sorted(FLOW_RESOLUTIONS, reverse=True):
         mps = f"{int(res) ** 2 * 30:,}"
-        if int(res) in [int(x) for x in resolutions] and flow:
+        if int(res) in ran:
             ms = [r["flow"][str(res)] for r in flow if str(res) in r["flow"]]
             a = _mean_std([m[_ate_key(aligned)] for m in ms])
             d = _mean_std([m["drift_percent"] for m in ms])
+        elif omit_not_run:
+            not_run.append(f"{res}×{res}")
+            continue
         else:
             a = d = "not run"
         lines.append(f"| {res}×{res} | {mps} | {a} | {d} |")
@@ -741,6 +787,13 @@ def table4_markdown(records: list[dict], resolutions, aligned: bool = ATE_ALIGN_
         f"{_mean_std([m[_ate_key(aligned)] for m in ours])} | "
         f"{_mean_std([m['drift_percent'] for m in ours])} |"
     )
+    if not_run:
+        which = ", ".join(not_run[:-1]) + (" and " if len(not_run) > 1 else "") + not_run[-1]
+        lines += [
+            "",
+            f"Not run in this suite: {which} (the suite renders only the flow resolutions its "
+            "settings name, since rendering and block-matching camera frames is slow).",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -751,7 +804,7 @@ def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    fig, ax = plt.subplots(figsize=(5.5, 5.4), layout="constrained")
     ax.plot(arrays["ref_x"], arrays["ref_y"], "k--", lw=1.2, label="reference")
     if f"ours_{rate}_x" in arrays:
         ax.plot(
@@ -764,18 +817,18 @@ def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     ax.plot(
         arrays["enc_imu_x"], arrays["enc_imu_y"], "--", color="0.55", lw=1.0, label="Encoders + IMU"
     )
-    ax.plot(arrays["ref_x"][0], arrays["ref_y"][0], "ko", ms=4)
+    ax.plot(arrays["ref_x"][0], arrays["ref_y"][0], "ko", ms=4, label="start")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     m = rec["methods"].get(f"ours_{rate}hz", {})
     ax.set_title(
-        f"{rec['id']}: ATE {m.get('ate_aligned_m', float('nan')):.3f} m, "
+        f"{rec['id']}: 4-Pixel + IMU ATE {m.get('ate_aligned_m', float('nan')):.3f} m, "
         f"drift {m.get('drift_percent', float('nan')):.2f} %",
         fontsize=9,
     )
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    # below the axes, off the traces
+    fig.legend(loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     from optics.io import save_figure_atomic
 
     return save_figure_atomic(fig, path, dpi=120)
@@ -789,19 +842,25 @@ def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
 
     t, v = arrays["speed_t"], arrays["speed_v"]
     sd = np.exp(0.5 * arrays["speed_logvar"])
-    fig, ax = plt.subplots(figsize=(8, 3))
+    fig, ax = plt.subplots(figsize=(8, 3.4), layout="constrained")
     ax.fill_between(
-        t, v - 2 * sd, v + 2 * sd, color="tab:blue", alpha=0.25, lw=0, label="±2σ (predicted)"
+        t,
+        v - 2 * sd,
+        v + 2 * sd,
+        color="tab:blue",
+        alpha=0.25,
+        lw=0,
+        label="±2σ (the decoder's predicted uncertainty)",
     )
-    ax.plot(t, v, color="tab:blue", lw=0.8, label=f"4-Pixel ({_rate_label(rate)})")
+    ax.plot(t, v, color="tab:blue", lw=0.8, label=f"4-Pixel decoder ({_rate_label(rate)})")
     ax.plot(arrays["ref_t"], arrays["ref_v"], "k--", lw=0.8, label="reference")
     lim = max(0.1, 1.3 * float(np.max(np.abs(arrays["ref_v"]))))
     ax.set_ylim(-lim, lim)
-    ax.set_xlabel("t (s)")
+    ax.set_xlabel("time (s)")
     ax.set_ylabel("forward speed (m/s)")
     ax.set_title(f"{rec['id']} ({rec['environment']})", fontsize=9)
-    ax.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
+    # below the axes, off the traces
+    fig.legend(loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     from optics.io import save_figure_atomic
 
     return save_figure_atomic(fig, path, dpi=120)

@@ -35,6 +35,15 @@ def _inline_plain(text: str) -> str:
     return _BOLD.sub(lambda m: f"<strong>{m.group(1)}</strong>", s)
 
 
+_NUMERIC = re.compile(r"^(\*\*)?[+\-\u2212\u00b1\u2264\u2265<>~]?\s?[\d.]")
+
+
+def _cell(text: str) -> str:
+    """A table cell; numbers are right-aligned, words left-aligned."""
+    cls = ' class="num"' if _NUMERIC.match(text) else ""
+    return f"<td{cls}>{_inline(text)}</td>"
+
+
 def _row(line: str) -> list[str]:
     cells = line.strip().strip("|").split("|")
     return [c.strip() for c in cells]
@@ -80,7 +89,9 @@ def markdown_to_html(md: str, title: str = "report") -> str:
                 j += 1
             t = ["<table>", "<tr>" + "".join(f"<th>{_inline(c)}</th>" for c in head) + "</tr>"]
             for r in rows:
-                t.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
+                if not any(r):  # a spacer row (| | |): nothing to show
+                    continue
+                t.append("<tr>" + "".join(_cell(c) for c in r) + "</tr>")
             t.append("</table>")
             body.append("\n".join(t))
             i = j
@@ -104,8 +115,9 @@ def markdown_to_html(md: str, title: str = "report") -> str:
     style = (
         "body{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.45}"
         "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-        "padding:.25em .6em;text-align:right}th{background:#eee}img{max-width:100%}"
-        "code{background:#f4f4f4}pre{background:#f4f4f4;padding:.6em;overflow-x:auto}"
+        "padding:.25em .6em;text-align:left;vertical-align:top}td.num{text-align:right}"
+        "th{background:#eee}img{max-width:100%}code{background:#f4f4f4}"
+        "pre{background:#f4f4f4;padding:.6em;white-space:pre-wrap}"
     )
     return (
         f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{html.escape(title)}"

@@ -16,3 +16,10 @@ def test_tables_images_and_escaping():
     assert "<ul><li>one</li><li>two</li></ul>" in h
     assert "<pre><code>&lt;raw&gt;</code></pre>" in h
     assert "<script>" not in h and "<i>" not in h
+
+
+def test_spacer_rows_of_a_table_are_left_out():
+    md = "| a | b |\n|---|---|\n| 1 | 2 |\n| | |\n|  |  |\n| 3 | 4 |\n"
+    h = markdown_to_html(md)
+    assert h.count("<tr>") == 3  # the header and two rows
+    assert "<td></td>" not in h
