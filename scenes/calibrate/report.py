@@ -40,12 +40,14 @@ def _save(fig, path: Path) -> Path:
 def _fig_scatter(val: Validation, path):
     plt = _plt()
     lights = list(val.records)
-    fig, axes = plt.subplots(1, len(lights), figsize=(4.2 * len(lights), 4), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(lights), figsize=(4.2 * len(lights), 4.4), squeeze=False, layout="constrained"
+    )
     for ax, lt in zip(axes[0], lights):
         r = val.records[lt]
         for key, lab, c in (
             ("before", "before", "0.6"),
-            ("optics", "after (optics)", "C0"),
+            ("optics", "after (simulator)", "C0"),
             ("full", "after (full model)", "C3"),
         ):
             ax.scatter(r["ren"].ravel(), r[key].ravel(), s=9, c=c, label=lab)
@@ -54,42 +56,61 @@ def _fig_scatter(val: Validation, path):
         ax.set_title(f"{lt}: detector irradiance")
         ax.set_xlabel("rendered, W/m$^2$")
         ax.set_ylabel("simulated, W/m$^2$")
-        ax.legend(fontsize=7)
+    fig.legend(  # below the panels, off the points
+        *axes[0][0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncol=3,
+        fontsize=8,
+        frameon=False,
+    )
     return _save(fig, path)
 
 
 def _fig_residuals(val: Validation, path):
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4), sharey=True, layout="constrained")
     for lt, r in val.records.items():
         for key, mk in (("optics", "o"), ("full", "x")):
             rel = (r[key] / r["ren"] - 1).mean(1) * 100
-            axes[0].scatter(r["h"] * 100, rel, marker=mk, label=f"{lt} ({key})", s=18)
+            name = {"optics": "simulator", "full": "full model"}[key]
+            axes[0].scatter(r["h"] * 100, rel, marker=mk, label=f"{lt} ({name})", s=18)
             axes[1].scatter(np.degrees(r["yaw"]), rel, marker=mk, s=18)
     axes[0].set_xlabel("height h, cm")
     axes[1].set_xlabel("yaw, deg")
     for ax in axes:
         ax.axhline(0, c="k", lw=0.7)
-        ax.set_ylabel("simulated / rendered - 1, % (mean of 4)")
-    axes[0].legend(fontsize=6)
+    axes[0].set_ylabel("simulated / rendered - 1, %\n(mean of the 4 detectors)")
+    fig.legend(  # below the panels, off the points
+        *axes[0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncol=4,
+        fontsize=8,
+        frameon=False,
+    )
     return _save(fig, path)
 
 
 def _fig_timeseries(traj: TrajectoryStudy, path):
     plt = _plt()
     tr = traj.series
-    fig, axes = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True, layout="constrained")
     for ax, (i, j, name) in zip(axes, ((0, 1, "s_cos"), (2, 3, "s_sin"))):
         for key, lab, st in (
             ("ren", "rendered", "k-"),
             ("before", "before", "0.6"),
-            ("optics", "after (optics)", "C0--"),
-            ("full", "after (full)", "C3:"),
+            ("optics", "after (simulator)", "C0--"),
+            ("full", "after (full model)", "C3:"),
         ):
             x = tr[key]
             ax.plot(tr["t"], x[:, i] - x[:, j], st, lw=1.1, label=lab)
         ax.set_ylabel(f"{name}, W/m$^2$")
-    axes[0].legend(fontsize=7, ncol=4)
+    fig.legend(  # below the panels, off the traces
+        *axes[0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncol=4,
+        fontsize=8,
+        frameon=False,
+    )
     axes[1].set_xlabel("t, s")
     axes[0].set_title(f"straight run at 0.3 m/s, {tr['light']} light")
     return _save(fig, path)
@@ -98,7 +119,9 @@ def _fig_timeseries(traj: TrajectoryStudy, path):
 def _fig_kernels(det: DetectorFit, path):
     plt = _plt()
     lights = det.fitter.lights
-    fig, axes = plt.subplots(len(lights), 2, figsize=(10, 2.8 * len(lights)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(lights), 2, figsize=(10, 2.9 * len(lights) + 0.5), squeeze=False, layout="constrained"
+    )
     bases = det.fitter.bases(det.fit.exponent[0], det.fit.blur_scale[0])
     b0 = det.fitter.bases(1.0, 1.0)
     for row, lt in zip(axes, lights):
@@ -110,7 +133,7 @@ def _fig_kernels(det: DetectorFit, path):
         before = b0[i][0]
         x = o.window.x * 1000
         for k, ax in zip((0, 2), row):
-            ax.plot(x, o.K[k].sum(0), "k-", lw=1, label="rendered")
+            ax.plot(x, o.K[k].sum(0), "k-", lw=1, label="rendered (Mitsuba)")
             ax.plot(x, before[k].sum(0), c="0.6", lw=1, label="before (nominal, no crosstalk)")
             ax.plot(x, model[k].sum(0), "C3--", lw=1, label="fitted full model")
             ax.set_title(
@@ -119,14 +142,22 @@ def _fig_kernels(det: DetectorFit, path):
                 fontsize=8,
             )
             ax.set_xlabel("world x, mm")
-        row[0].legend(fontsize=6)
+            ax.set_ylabel("dE/d(albedo), summed over y,\nW/m$^2$ per unit albedo", fontsize=8)
+    # one legend for all panels, below them: off the traces
+    fig.legend(
+        *axes[0][0].get_legend_handles_labels(),
+        loc="outside lower center",
+        ncol=3,
+        fontsize=8,
+        frameon=False,
+    )
     return _save(fig, path)
 
 
 def _fig_terrain(terrain: TerrainStudy, path):
     plt = _plt()
     rows = terrain.rows
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4), layout="constrained")
     am = [r for r in rows if r["kind"] in ("planar", "amplitude")]
     axes[0].plot(
         [r["value"] * 1000 for r in am],
@@ -152,7 +183,8 @@ def _fig_terrain(terrain: TerrainStudy, path):
     axes[1].set_xlabel("tilt, deg")
     for ax in axes:
         ax.set_ylabel("relative RMS error, %")
-        ax.legend(fontsize=7)
+        # below each panel, off the points
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     return _save(fig, path)
 
 
