@@ -21,7 +21,6 @@ from pathlib import Path
 import torch
 
 from codesign import data as D
-from codesign.ablate import HEIGHT_RANGES, _band_mask, seeded_config
 from codesign.config import load_config
 from codesign.run import load_run
 from codesign.train import (
@@ -30,6 +29,7 @@ from codesign.train import (
     predict_split,
     train,
 )
+from codesign.variants import HEIGHT_RANGES, band_mask, seeded_config
 
 
 def _clock() -> tuple[float, float]:
@@ -62,7 +62,7 @@ def main(argv=None) -> None:
     per_step, prep_s, mib = {}, {}, {}
     for key in ("learned_gabor", "fixed_gabor", "freeform"):
         vcfg = seeded_config(cfg, key, 0)
-        band = _band_mask("freeform" if key == "freeform" else "gabor", cfg)
+        band = band_mask("freeform" if key == "freeform" else "gabor", cfg)
         t0 = _clock()
         prepared = {s: D.prepare_windows(ds.windows[s], band, cfg, desc="") for s in D.SPLITS}
         w, c = _since(t0)

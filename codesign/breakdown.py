@@ -1,7 +1,7 @@
 """Where each Table I row's test error comes from: per-window errors against the motion.
 
 An ablation's cells keep every held-out window's error e = v_hat - v
-(:data:`codesign.ablate.TEST_ERR`, in the order of the data set's test windows). The windows
+(:data:`codesign.variants.TEST_ERR`, in the order of the data set's test windows). The windows
 themselves are rebuilt from the config without any optics (:func:`codesign.data.build_dataset`
 is deterministic), so each error meets the window's motion:
 
@@ -32,8 +32,8 @@ import numpy as np
 from optics.io import atomic_write_text
 
 from . import data as D
-from .ablate import TEST_ERR, VARIANTS
 from .config import load_config
+from .variants import TEST_ERR, VARIANTS
 
 QUANTITIES = {
     "speed_m_s": "|target speed| (m/s)",

@@ -28,9 +28,9 @@ epochs x ceil(N / batch) steps (the paper's way: fewer windows, fewer steps).
 smaller sets), which separates "more data" from "more steps".
 
 Folders and resuming: each run lives in ``OUT/runs/<schedule>-n<N>[-noise<q>]-s<seed>-<hash>``
-(:func:`codesign.ablate.cell_dir`: ``hash`` is the content hash of its resolved config,
+(:func:`codesign.cells.cell_dir`: ``hash`` is the content hash of its resolved config,
 whose ``name`` records the subset, ``<config>/curve/<schedule>/n<N>of<N_full>[/noise<q>]``).
-The run is trained or continued by :func:`codesign.ablate.train_cell`; ``curve_cell.json``
+The run is trained or continued by :func:`codesign.cells.train_cell`; ``curve_cell.json``
 (the train-set errors, the per-window test errors and the config hash, written atomically)
 marks it complete. Rerunning the same command reuses complete runs, continues interrupted
 ones from their checkpoint and trains the rest. ``mvio train --resume`` refuses a subset
@@ -66,21 +66,14 @@ import torch
 from optics.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
 
 from . import data as D
-from .ablate import (
-    NOT_RECORDED,
-    TEST_ERR,
-    cell_dir,
-    cell_hash,
-    predict_run,
-    provenance_text,
-    read_cell,
-    train_cell,
-)
+from .ablation_tables import provenance_text
+from .cells import cell_dir, cell_hash, predict_run, read_cell, train_cell
 from .config import Config, ConfigError, config_from_dict, recorded_source
 from .run import load_run
 from .run_folder import LOG_FILE, has_checkpoint, is_finished, read_log, read_metrics
 from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
 from .train import Dist, build_mask, evaluate, machine_description, make_split_data
+from .variants import NOT_RECORDED, TEST_ERR
 
 PAPER_RMSE_M_S = 0.004
 """Held-out speed RMSE of the paper's robot model (Sec. V-C), m/s."""

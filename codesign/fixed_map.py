@@ -27,19 +27,11 @@ import numpy as np
 from optics.io import atomic_write_text, locks_output_dir
 from optics.masks import FIXED_GABOR, SIGMA_BOUNDS, XI0_BOUNDS
 
-from .ablate import (
-    HEIGHT_RANGES,
-    TEST_ERR,
-    Cell,
-    _cell_result,
-    _Prepared,
-    _summary,
-    cell_hash,
-    compute_cells_in_jobs,
-    seeded_config,
-)
+from .ablation_tables import seed_summary
+from .cells import Cell, PreparedData, cell_hash, cell_result, compute_cells_in_jobs
 from .config import Config, recorded_source
 from .stats import paired_bootstrap_rmse_ci
+from .variants import HEIGHT_RANGES, TEST_ERR, seeded_config
 
 N_BOOT = 4000
 
@@ -88,14 +80,14 @@ def fixed_gabor_map(
     cells = map_cells(cfg, xi0s, sigmas, seeds)
     if jobs > 1:
         compute_cells_in_jobs(cfg, out, cells, HEIGHT_RANGES, jobs)
-    P = _Prepared(cfg, progress)
+    P = PreparedData(cfg, progress)
     points = []
     by_point: dict[tuple[float, float], dict] = {}
     for x in xi0s:
         for s in sigmas:
             per_seed = {}
             for c in (c for c in cells if c.vcfg.mask.xi0 == x and c.vcfg.mask.sigma == s):
-                per_seed[str(c.seed)] = _cell_result(c, out, P, HEIGHT_RANGES, progress)
+                per_seed[str(c.seed)] = cell_result(c, out, P, HEIGHT_RANGES, progress)
             by_point[(x, s)] = per_seed
             points.append(
                 {
@@ -103,7 +95,7 @@ def fixed_gabor_map(
                     "sigma": s,
                     "config_hashes": {k: v["config_hash"] for k, v in per_seed.items()},
                     "test_rmse_m_s": {k: v["test"]["rmse_m_s"] for k, v in per_seed.items()},
-                    "rmse_m_s": _summary(per_seed, "rmse_m_s"),
+                    "rmse_m_s": seed_summary(per_seed, "rmse_m_s"),
                 }
             )
     best = min(points, key=lambda p: p["rmse_m_s"]["mean"])

@@ -1,7 +1,7 @@
 """The paper's published figures, for side-by-side tables (arXiv 2605.19990).
 
 Only numbers printed in the paper are here, each with the table it comes from; nothing is
-derived. Keys follow :data:`codesign.ablate.VARIANTS` and :data:`codesign.ablate.HEIGHT_RANGES`
+derived. Keys follow :data:`codesign.variants.VARIANTS` and :data:`codesign.variants.HEIGHT_RANGES`
 so that a measured row and the paper's row meet by name.
 
 Conditions of Tables I and II (Sec. V-A/B): h_nom = 20 cm, inter-detector distance 1.9 cm,

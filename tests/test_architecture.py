@@ -103,14 +103,8 @@ def test_an_import_circle_is_reported_with_its_modules(tmp_path):
 
 # Imports of another module's private names that stay for now, each with its reason; an
 # entry that no longer matches an import fails the test below (delete it).
-_ABLATE = "codesign/ablate.py may not change while the paper-study ablation runs"
 _CLI = "mvio/cli's shared helpers are being reworked in their own change"
 PRIVATE_IMPORTS_ALLOWED = {
-    "codesign/fixed_map.py: codesign.ablate._cell_result": _ABLATE,
-    "codesign/fixed_map.py: codesign.ablate._Prepared": _ABLATE,
-    "codesign/fixed_map.py: codesign.ablate._summary": _ABLATE,
-    "codesign/published.py: codesign.ablate._summary": _ABLATE,
-    "benchmarks/study_cost.py: codesign.ablate._band_mask": _ABLATE,
     "mvio/cli/ablate.py: mvio.cli.train._common": _CLI,
     "mvio/cli/ablate.py: mvio.cli.train._load": _CLI,
     "mvio/cli/curve.py: mvio.cli.train._common": _CLI,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from codesign.ablate import TABLES, VARIANTS
+from codesign.variants import TABLES, VARIANTS
 from optics.cliargs import comma_list, positive_int
 
 from ._args import add_command
@@ -10,7 +10,9 @@ from .train import _common, _load
 
 
 def _ablate(args) -> int:
-    from codesign.ablate import HEIGHT_RANGES, TABLES, ablate, ablation_markdown, height_markdown
+    from codesign.ablate import ablate
+    from codesign.ablation_tables import ablation_markdown, height_markdown
+    from codesign.variants import HEIGHT_RANGES, TABLES
 
     tables = (
         tuple(t.strip() for t in args.tables.split(",") if t.strip()) if args.tables else TABLES

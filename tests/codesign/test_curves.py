@@ -8,7 +8,7 @@ import pytest
 
 from codesign import curves as C
 from codesign import data as D
-from codesign.ablate import cell_hash
+from codesign.cells import cell_hash
 from codesign.config import load_config
 from codesign.run_folder import TrainError, read_log
 from codesign.train import resume_training, train

@@ -10,7 +10,6 @@ import tomllib
 import torch
 
 from codesign import stream_ref as R
-from codesign.ablate import variant_config
 from codesign.config import ConfigError, load_config, loads_config
 from codesign.inference import RunDecoder, run_decoder
 from codesign.onnx_export import (
@@ -32,6 +31,7 @@ from codesign.streaming import (
 )
 from codesign.tcn import TCN, TCNSettings
 from codesign.train import train
+from codesign.variants import variant_config
 from mvio.cli import main as mvio
 
 
