@@ -30,10 +30,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from optics.io import atomic_write_text
 
 from . import paper
-from .ablation_tables import ablation_markdown, compare, height_markdown, seed_summary
+from .ablation_tables import N_BOOT, ablation_markdown, compare, height_markdown, seed_summary
+from .stats import paired_bootstrap_rmse_ci, paired_t_ci
 from .variants import TEST_ERR, VARIANTS
 
 REFERENCE = "learned_gabor"
@@ -125,9 +128,33 @@ def ablation_summary(res: dict, out: str) -> dict:
     return {**_provenance(res, out), "table": "ablation", "rows": rows}
 
 
+def height_pair(rows: dict, r: str, q: str, base: str = "0") -> dict | None:
+    """Paired RMSE difference of training range ``r`` minus ``base`` on test range ``q``: t
+    interval over seeds and paired bootstrap over the same test windows at ``q`` (the test
+    windows of a range are the same for every training range). None without per-window
+    errors (cells written before they were kept) or for the base row itself."""
+    if r == base or base not in rows:
+        return None
+    sa, sb = rows[r]["seeds"], rows[base]["seeds"]
+    seeds = [s for s in sa if s in sb]
+    if not seeds or any(TEST_ERR not in c for c in (*sa.values(), *sb.values())):
+        return None
+    ra = [sa[s]["test"][q]["rmse_m_s"] for s in seeds]
+    rb = [sb[s]["test"][q]["rmse_m_s"] for s in seeds]
+    ea = np.array([sa[s][TEST_ERR][q] for s in seeds])
+    eb = np.array([sb[s][TEST_ERR][q] for s in seeds])
+    return {
+        "minus": base,
+        "seeds_ci": paired_t_ci(ra, rb).to_dict() if len(seeds) >= 2 else None,
+        "windows_ci": paired_bootstrap_rmse_ci(ea, eb, n_boot=N_BOOT, seed=0).to_dict(),
+    }
+
+
 def height_summary(res: dict, out: str) -> dict:
-    """Table II of ``results.json`` as the committed ``height.json``."""
+    """Table II of ``results.json`` as the committed ``height.json``: each training range
+    paired against the h_nom row on every test range (:func:`height_pair`)."""
     h = res["height"]
+    ranges = [f"{q:g}" for q in h["ranges"]]
     rows = {}
     for r, row in h["rows"].items():
         rows[r] = {
@@ -142,6 +169,7 @@ def height_summary(res: dict, out: str) -> dict:
             "rmse_m_s": row["rmse_m_s"],
             "mae_m_s": row["mae_m_s"],
             "paper_rmse_m_s": paper.TABLE_II_RMSE_M_S.get(r),
+            "vs_h_nom": {q: height_pair(h["rows"], r, q) for q in ranges},
         }
     return {**_provenance(res, out), "table": "height", "ranges": h["ranges"], "rows": rows}
 
@@ -237,6 +265,28 @@ def height_beside_paper_markdown(summary: dict) -> str:
         p = row["paper_rmse_m_s"] or {}
         cells = [f"{row['rmse_m_s'][q]['mean']:.4f} / {_f(p.get(q))}" for q in ranges]
         lines.append(f"| ±{float(r) * 100:g} % | " + " | ".join(cells) + " |")
+    pairs = [
+        (r, q, row["vs_h_nom"][q])
+        for r, row in summary["rows"].items()
+        for q in ranges
+        if row.get("vs_h_nom", {}).get(q)
+    ]
+    if pairs:
+        lines += [
+            "",
+            "Each training range minus the h_nom row, on the same test windows of each test "
+            "range (ΔRMSE < 0: training with height variation helps):",
+            "",
+            "| Train range | Test range | ΔRMSE (m/s) | 95 % CI over seeds | "
+            "95 % CI over test windows |",
+            "|---|---|---|---|---|",
+        ]
+        for r, q, c in pairs:
+            lines.append(
+                f"| ±{float(r) * 100:g} % | ±{float(q) * 100:g} % | "
+                f"{c['windows_ci']['estimate']:+.4f} | {_ci(c['seeds_ci'])} | "
+                f"{_ci(c['windows_ci'])} |"
+            )
     return "\n".join(lines) + "\n"
 
 

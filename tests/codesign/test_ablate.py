@@ -415,6 +415,20 @@ def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result,
     assert "| Fixed Gabors | 0.076 |" in md
     hs = json.loads((dest / "height.json").read_text())
     assert hs["ranges"] == [0.0, 0.5] and hs["rows"]["0"]["paper_rmse_m_s"]["0.5"] == 1.542
+    # Table II rows pair against the h_nom row window for window on each test range
+    assert hs["rows"]["0"]["vs_h_nom"] == {"0": None, "0.5": None}
+    h = res["height"]["rows"]
+    for q in ("0", "0.5"):
+        pair = hs["rows"]["0.5"]["vs_h_nom"][q]
+        ea = np.array([h["0.5"]["seeds"][s]["test_err_m_s"][q] for s in ("0", "1")])
+        eb = np.array([h["0"]["seeds"][s]["test_err_m_s"][q] for s in ("0", "1")])
+        # the per-window errors are those the row's RMSE summarises
+        assert np.sqrt(np.mean(ea[0] ** 2)) == pytest.approx(
+            h["0.5"]["seeds"]["0"]["test"][q]["rmse_m_s"]
+        )
+        est = np.mean(np.sqrt((ea**2).mean(1)) - np.sqrt((eb**2).mean(1)))
+        assert pair["windows_ci"]["estimate"] == pytest.approx(est)
+    assert "minus the h_nom row" in (dest / "height.md").read_text()
     # a study without finished_utc (running or interrupted) is refused, and nothing written
     (tmp_path / "running").mkdir()
     unfinished = {k: v for k, v in res.items() if k != "finished_utc"}
