@@ -7,9 +7,10 @@ Compared: every cell's folder name (variant, seed, :func:`cell_hash`), the sha25
 ``height_cell.json`` re-serialised in their own key order with the fields that name the
 machine or the clock removed by name (``VOLATILE_RESULTS``, ``VOLATILE_CELL``).
 
-The golden files were written with the global torch RNG seeded 0 (``tests/conftest.py``
-seeds it before every test): Table II's ``height_cell.json`` test errors change with that
-state (the ablation does not seed every draw of its height cells itself), Table I's do not.
+The ``height_cell.json`` values (and so ``results.json``'s) include the per-window errors on
+every test range that 8e9fd2e added to Table II cells (that change was in the tree when the
+values were recorded); Table I's ``cell.json``, ``config.toml`` and ``split.json`` were
+recorded from the code before it, and match both.
 """
 
 from __future__ import annotations
