@@ -4,22 +4,25 @@
 :func:`publish` turns the folder's ``results.json`` into small files that the repository
 keeps, from which every table and interval is rebuilt without the run folder:
 
-=================  =========================================================================
-file               holds
-=================  =========================================================================
-``ablation.json``  Table I: one row per variant with its label, per-seed test RMSE and MAE,
-                   validation RMSE and learned mask, mean +- std over seeds, the paper's
-                   value, and the paired RMSE difference against Learned Gabor with its 95 %
-                   intervals over seeds and over test windows; the config, its hash, the
-                   command, machine and date
-``height.json``    Table II: per training height range, the per-seed test RMSE on every
-                   test range, mean +- std, and the paper's value
-``cells/*.json``   every Table I cell as ``mvio ablate`` wrote it (``cell.json``: config
-                   hash, per-window test errors): the intervals are recomputed from these
-                   (:func:`rebuild_ablation`, checked by the tests)
-``ablation.md``    the tables as ``mvio ablate`` writes them, then the rows beside the
-``height.md``      paper's (:func:`beside_paper_markdown`)
-=================  =========================================================================
+===================  =======================================================================
+file                 holds
+===================  =======================================================================
+``ablation.json``    Table I: one row per variant with its label, per-seed test RMSE and
+                     MAE, validation RMSE and learned mask, mean +- std over seeds, the
+                     paper's value, and the paired RMSE difference against Learned Gabor
+                     with its 95 % intervals over seeds and over test windows; the config,
+                     its hash, the command, machine and date
+``height.json``      Table II: per training height range, the per-seed test RMSE on every
+                     test range, mean +- std, the paper's value, and the paired difference
+                     against the h_nom row on every test range
+``validation.json``  every trained Table I cell's validation RMSE after each epoch (from
+                     its ``log.csv``): whether a row is still improving at the end
+``cells/*.json``     every Table I cell as ``mvio ablate`` wrote it (``cell.json``: config
+                     hash, per-window test errors): the intervals are recomputed from these
+                     (:func:`rebuild_ablation`, checked by the tests)
+``ablation.md``      the tables as ``mvio ablate`` writes them, then the rows beside the
+``height.md``        paper's (:func:`beside_paper_markdown`) and the validation curves
+===================  =======================================================================
 
 Every write is atomic; a study whose ``results.json`` has no ``finished_utc`` (still
 running, or interrupted) is refused, so a partial study never looks complete.
@@ -36,6 +39,7 @@ from optics.io import atomic_write_text
 
 from . import paper
 from .ablation_tables import N_BOOT, ablation_markdown, compare, height_markdown, seed_summary
+from .run_folder import read_log
 from .stats import paired_bootstrap_rmse_ci, paired_t_ci
 from .variants import TEST_ERR, VARIANTS
 
@@ -290,6 +294,55 @@ def height_beside_paper_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def validation_curves(res: dict, src: Path) -> dict:
+    """``{variant: {seed: {"steps": [...], "val_rmse_m_s": [...]}}}``: each trained cell's
+    validation RMSE after every epoch, from its run folder's ``log.csv`` (the one reader,
+    :func:`codesign.run_folder.read_log`). The analytical decoder has no training log."""
+    out: dict = {}
+    for key, r in res["ablation"].items():
+        if key == "analytic":
+            continue
+        for s, c in r["seeds"].items():
+            steps, val = read_log(src / c["run"]).validation()
+            out.setdefault(key, {})[s] = {
+                "steps": steps.tolist(),
+                "val_rmse_m_s": val.tolist(),
+            }
+    return out
+
+
+def validation_markdown(curves: dict, summary: dict, fractions=(0.25, 0.5, 0.75, 1.0)) -> str:
+    """Validation RMSE at fractions of the training steps (mean over seeds; the epoch
+    nearest each fraction) beside the final test RMSE: is the row still improving?"""
+    lines = [
+        "### Validation RMSE along training",
+        "",
+        "Mean over seeds of the validation RMSE (m/s) after the epoch nearest each fraction "
+        "of the training steps, beside the final held-out test RMSE.",
+        "",
+        "| Configuration | "
+        + " | ".join(f"{f:.0%} of steps" for f in fractions)
+        + " | test RMSE |",
+        "|---" * (len(fractions) + 2) + "|",
+    ]
+    for key, seeds in curves.items():
+        vals = []
+        for f in fractions:
+            at = []
+            for c in seeds.values():
+                st = np.asarray(c["steps"], dtype=np.float64)
+                i = int(np.argmin(np.abs(st - f * st.max())))
+                at.append(c["val_rmse_m_s"][i])
+            vals.append(float(np.mean(at)))
+        row = summary["rows"][key]
+        lines.append(
+            f"| {row['label']} | "
+            + " | ".join(f"{v:.4f}" for v in vals)
+            + f" | {row['rmse_m_s']['mean']:.4f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def publish(src: str | Path, dest: str | Path, out_name: str | None = None) -> list[Path]:
     """Write ``dest``'s committed files from the finished study in ``src``; returns them.
 
@@ -311,8 +364,17 @@ def publish(src: str | Path, dest: str | Path, out_name: str | None = None) -> l
             for s, c in r["seeds"].items():
                 write(f"cells/{key}-s{s}.json", json.dumps(c, indent=1) + "\n")
         summary = ablation_summary(res, shown)
+        curves = validation_curves(res, src)
         write("ablation.json", json.dumps(summary, indent=1) + "\n")
-        write("ablation.md", ablation_markdown(res) + "\n" + beside_paper_markdown(summary))
+        write("validation.json", json.dumps(curves, indent=1) + "\n")
+        write(
+            "ablation.md",
+            ablation_markdown(res)
+            + "\n"
+            + beside_paper_markdown(summary)
+            + "\n"
+            + validation_markdown(curves, summary),
+        )
     if res.get("height"):
         hs = height_summary(res, shown)
         write("height.json", json.dumps(hs, indent=1) + "\n")

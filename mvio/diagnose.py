@@ -99,24 +99,6 @@ class DiagnoseError(ValueError):
 
 
 # =============================================================================== core
-def texture_index(mosaic, x_m, y_m) -> np.ndarray:
-    """(n,) index into ``mosaic.textures`` of the tile under each point (x, y) in metres.
-
-    ``mosaic`` is an :class:`optics.textures.TileMosaic`; its tile choice is the hash it
-    rasters with (``TileMosaic._choice``, which has no public twin), evaluated once per tile.
-    Any other ground has one texture: index 0.
-    """
-    x = np.asarray(x_m, dtype=np.float64)
-    y = np.asarray(y_m, dtype=np.float64)
-    if not hasattr(mosaic, "tile_m"):
-        return np.zeros(x.shape, dtype=np.int64)
-    ti = np.floor(x / mosaic.tile_m).astype(np.int64)
-    tj = np.floor(y / mosaic.tile_m).astype(np.int64)
-    pairs, inv = np.unique(np.stack([ti, tj], -1).reshape(-1, 2), axis=0, return_inverse=True)
-    k = np.array([mosaic._choice(int(i), int(j))[0] for i, j in pairs], dtype=np.int64)
-    return k[inv.reshape(-1)].reshape(x.shape)
-
-
 def span_majority(labels, end_idx, span: int, n_labels: int) -> np.ndarray:
     """(K,) the most frequent label over the ``span`` samples ending at each ``end_idx``
     (labels in [0, n_labels); ties: the lower label)."""
@@ -938,7 +920,7 @@ def test_window_data(run, n_windows: int | None = None, progress: bool = True) -
         if [t.name for t in ground.textures] != tex_names:  # make_windows' mosaics: the split's
             raise DiagnoseError(f"window {j}'s ground is not a mosaic of the test textures")
         xy = sensor_origin_world(torch.from_numpy(poses[j : j + 1]), cfg.geometry)[0].numpy()
-        k = texture_index(ground, xy[:, 0], xy[:, 1])
+        k = ground.texture_index(xy[:, 0], xy[:, 1])
         labels[j] = np.bincount(k[-span:]).argmax()
         mixed += int(np.unique(k).size > 1)
     return {
@@ -1019,7 +1001,7 @@ def trajectory_data(spec, cfg, run, rate_hz: int, signal_source=None) -> dict:
     )
     poses = torch.from_numpy(traj.poses[None])
     xy = sensor_origin_world(poses, geo)[0].numpy()
-    lab = texture_index(ground, xy[:, 0], xy[:, 1])
+    lab = ground.texture_index(xy[:, 0], xy[:, 1])
     tex = span_majority(lab, end, span, len(ground.textures))
     # the span the metric compares: the reference timestamps the estimate covers
     est_ref, ref_on = on_reference(res.poses, ref)
@@ -1292,6 +1274,5 @@ __all__ = [
     "series_regressors",
     "span_majority",
     "term_drifts",
-    "texture_index",
     "trajectory_budget",
 ]

@@ -62,6 +62,11 @@ class Ground(abc.ABC):
     def finest_pixel_m(self) -> float:
         """The finest physical pixel size of the ground's sources, m."""
 
+    def texture_index(self, x_m, y_m) -> np.ndarray:
+        """Index of the source texture under each point (x, y), m (same shape as x): a
+        ground of one texture answers 0 everywhere; a mosaic overrides this."""
+        return np.zeros(np.broadcast(np.asarray(x_m), np.asarray(y_m)).shape, dtype=np.int64)
+
 
 _LIMIT_STEPS = 16  # band-limit lattice steps per octave
 _BLUR_CACHE_BYTES = 1 << 30  # filtered copies kept per texture
@@ -207,6 +212,18 @@ class TileMosaic(Ground):
         ox = int.from_bytes(h[4:8], "little") / 2**32
         oy = int.from_bytes(h[8:12], "little") / 2**32
         return k, ox, oy
+
+    def texture_index(self, x_m, y_m) -> np.ndarray:
+        """Index into ``textures`` of the tile under each point (x, y), m: the choice
+        :meth:`raster` draws the tile with (evaluated once per distinct tile)."""
+        x = np.asarray(x_m, dtype=np.float64)
+        y = np.asarray(y_m, dtype=np.float64)
+        x, y = np.broadcast_arrays(x, y)
+        ti = np.floor(x / self.tile_m).astype(np.int64)
+        tj = np.floor(y / self.tile_m).astype(np.int64)
+        pairs, inv = np.unique(np.stack([ti, tj], -1).reshape(-1, 2), axis=0, return_inverse=True)
+        k = np.array([self._choice(int(i), int(j))[0] for i, j in pairs], dtype=np.int64)
+        return k[inv.reshape(-1)].reshape(x.shape)
 
     def raster(self, x0_m, y0_m, nx, ny, pitch_m, band_limit_cpm=None) -> np.ndarray:
         out = np.empty((ny, nx), dtype=np.float32)

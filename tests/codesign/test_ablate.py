@@ -375,14 +375,26 @@ def test_a_subset_table_has_blank_rows_only_between_groups_it_shows(result):
 
 
 # ----------------------------------------------------------------------------- publishing
+def _study_copy(out: Path, res: dict, tmp_path: Path) -> Path:
+    """A study folder holding the fixture's own results.json and config.toml."""
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "results.json").write_text(json.dumps(res, default=float))
+    shutil.copy(out / "config.toml", study / "config.toml")
+    (study / "runs").symlink_to(out / "runs")
+    return study
+
+
 def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result, tmp_path):
     from codesign import paper
     from codesign.ablation_tables import compare
     from codesign.published import PublishError, publish, rebuild_ablation
 
     out, res = result
+    # the fixture's results (other tests rerun ablate on subsets in its folder)
+    study = _study_copy(out, res, tmp_path)
     dest = tmp_path / "docs" / "results" / "tiny"
-    written = publish(out, dest, out_name="runs/tiny-ablate")
+    written = publish(study, dest, out_name="runs/tiny-ablate")
     assert dest / "ablation.json" in written and dest / "height.json" in written
     summary = json.loads((dest / "ablation.json").read_text())
     assert summary["config_hash"] == res["config_hash"] == cell_hash(_cfg().resolved())
@@ -410,8 +422,17 @@ def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result,
         b = np.array([rebuilt["learned_gabor"]["seeds"][s]["test_err_m_s"] for s in ("0", "1")])
         est = np.mean(np.sqrt((a**2).mean(1)) - np.sqrt((b**2).mean(1)))
         assert again["windows_ci"]["estimate"] == pytest.approx(est)
+    # the validation curves are the cells' own logs, one value per epoch
+    from codesign.run_folder import read_log
+
+    curves = json.loads((dest / "validation.json").read_text())
+    assert "analytic" not in curves and set(curves) == set(VARIANTS) - {"analytic"}
+    lg0 = res["ablation"]["learned_gabor"]["seeds"]["0"]
+    steps, val = read_log(out / lg0["run"]).validation()
+    assert curves["learned_gabor"]["0"] == {"steps": steps.tolist(), "val_rmse_m_s": val.tolist()}
     md = (dest / "ablation.md").read_text()
     assert "Beside the paper (arXiv 2605.19990, Table I)" in md
+    assert "### Validation RMSE along training" in md
     assert "| Fixed Gabors | 0.076 |" in md
     hs = json.loads((dest / "height.json").read_text())
     assert hs["ranges"] == [0.0, 0.5] and hs["rows"]["0"]["paper_rmse_m_s"]["0.5"] == 1.542
@@ -508,8 +529,9 @@ def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path)
     # a + b v recovers a known line
     v = np.linspace(-1, 1, 50)
     assert regression(v, 0.02 + 0.9 * v) == pytest.approx({"a_m_s": 0.02, "b": 0.9})
-    assert main([str(out), "--bins", "2"]) == 0
-    assert "| Fixed Gabors |" in (out / "breakdown.md").read_text()
+    study = _study_copy(out, res, tmp_path)
+    assert main([str(study), "--bins", "2"]) == 0
+    assert "| Fixed Gabors |" in (study / "breakdown.md").read_text()
     # errors from another data set are refused, naming the mismatch
     short = w.select(slice(0, 2))
     with pytest.raises(ValueError, match="not this study's config"):

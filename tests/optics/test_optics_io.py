@@ -145,6 +145,23 @@ def test_mosaic_is_reproducible_and_uses_every_texture():
     assert set(np.round(r.astype(float), 3).ravel().tolist()) == {0.2, 0.5, 0.8}
 
 
+def test_texture_index_names_the_texture_each_raster_pixel_shows():
+    vals = (0.2, 0.5, 0.8)
+    ts = [Texture(np.full((16, 16), v, dtype=np.float32), 1e-3, name=str(v)) for v in vals]
+    m = TileMosaic(ts, tile_m=0.01, seed=2)
+    pitch = 2e-3
+    # pixel centres well inside tiles (the band limit blurs a pixel pitch across tile edges)
+    r = m.raster(-0.2, -0.2, 200, 200, pitch, band_limit_cpm=1e4)
+    xs, ys = -0.2 + pitch * np.arange(200), -0.2 + pitch * np.arange(200)
+    xx, yy = np.meshgrid(xs, ys)
+    k = m.texture_index(xx, yy)
+    assert k.shape == xx.shape and set(np.unique(k)) == {0, 1, 2}
+    inner = (np.abs((xx / 0.01) % 1 - 0.5) < 0.3) & (np.abs((yy / 0.01) % 1 - 0.5) < 0.3)
+    np.testing.assert_allclose(r[inner], np.asarray(vals, np.float32)[k[inner]], atol=1e-3)
+    # one texture: index 0 everywhere, broadcast like the coordinates
+    assert ts[0].texture_index(xx[:3], 0.0).tolist() == np.zeros((3, 200), int).tolist()
+
+
 def test_builtin_names_and_errors():
     assert builtin_texture("fractal-3").name == "fractal-3"
     assert isinstance(resolve_texture("gravel"), Texture)
