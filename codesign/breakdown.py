@@ -8,7 +8,8 @@ is deterministic), so each error meets the window's motion:
 - the target speed v (the mean forward speed over the last ``target_span_s``);
 - the forward acceleration over the window: the least-squares slope of the per-sample
   forward speed, m/s^2, in absolute value;
-- the mean |yaw rate| over the window (rad/s, from the poses' yaw).
+- the mean |yaw rate| over the window (rad/s, from the poses' yaw);
+- the texture under the sensor over the target's span (the mosaic's own tile choice).
 
 For every variant (errors pooled over seeds) it gives the RMSE in bins of each quantity,
 and the regression v_hat = a + b v over all windows (b < 1: regression to the mean, the
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from optics.io import atomic_write_text
+from optics.sampling import sensor_origin_world
 
 from . import data as D
 from .config import load_config
@@ -61,15 +63,30 @@ def window_motion(windows: D.Windows) -> dict[str, np.ndarray]:
     }
 
 
+def window_textures(windows: D.Windows, geometry, span: int) -> list[str]:
+    """Per window, the name of the texture under the sensor for most of the target's span
+    (the last ``span`` samples): the ground's own tile choice
+    (:meth:`optics.textures.Ground.texture_index`) at the sensor's position."""
+    xy = sensor_origin_world(windows.poses, geometry).numpy()  # (N, T, 2)
+    names = []
+    for j, ground in enumerate(windows.grounds):
+        k = ground.texture_index(xy[j, -span:, 0], xy[j, -span:, 1])
+        names.append(ground.sources[int(np.bincount(k).argmax())].name)
+    return names
+
+
 def regression(target: np.ndarray, pred: np.ndarray) -> dict:
     """Least squares pred = a + b target."""
     b, a = np.polyfit(target, pred, 1)
     return {"a_m_s": float(a), "b": float(b)}
 
 
-def breakdown(res_ablation: dict, windows: D.Windows, bins: int = 4) -> dict:
+def breakdown(
+    res_ablation: dict, windows: D.Windows, bins: int = 4, textures: list[str] | None = None
+) -> dict:
     """RMSE per quantile bin of each motion quantity, per variant (errors pooled over seeds),
-    and each variant's v_hat = a + b v fit."""
+    each variant's v_hat = a + b v fit, and, given each window's texture
+    (:func:`window_textures`), the RMSE and mean error per texture."""
     if bins < 2:
         raise ValueError(f"bins must be >= 2, got {bins}")
     motion = window_motion(windows)
@@ -102,6 +119,16 @@ def breakdown(res_ablation: dict, windows: D.Windows, bins: int = 4) -> dict:
         for q in motion:
             row[q] = [float(np.sqrt(np.mean(errs[:, which[q] == k] ** 2))) for k in range(bins)]
         row["fit"] = regression(np.tile(target, len(errs)), (errs + target).ravel())
+        if textures is not None:
+            tex = np.asarray(textures)
+            row["texture"] = {
+                name: {
+                    "n_windows": int((tex == name).sum()),
+                    "rmse_m_s": float(np.sqrt(np.mean(errs[:, tex == name] ** 2))),
+                    "mean_err_m_s": float(np.mean(errs[:, tex == name])),
+                }
+                for name in sorted(set(textures))
+            }
         rows[key] = row
     out["rows"] = rows
     return out
@@ -119,6 +146,24 @@ def markdown(b: dict, title: str) -> str:
         lines += ["", f"| {label} | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
         for r in b["rows"].values():
             lines.append(f"| {r['label']} | " + " | ".join(f"{x:.4f}" for x in r[q]) + " |")
+    first = next(iter(b["rows"].values()))
+    if "texture" in first:
+        names = list(first["texture"])
+        heads = [f"{n} ({first['texture'][n]['n_windows']} windows)" for n in names]
+        lines += [
+            "",
+            "Per texture under the sensor (the target's span): RMSE, and in brackets the mean "
+            "error (m/s).",
+            "",
+            "| Configuration | " + " | ".join(heads) + " |",
+            "|---" * (len(names) + 1) + "|",
+        ]
+        for r in b["rows"].values():
+            cells = [
+                f"{r['texture'][n]['rmse_m_s']:.4f} ({r['texture'][n]['mean_err_m_s']:+.4f})"
+                for n in names
+            ]
+            lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
     lines += ["", "| Configuration | RMSE | a (m/s) | b |", "|---|---|---|---|"]
     for r in b["rows"].values():
         f = r["fit"]
@@ -139,7 +184,9 @@ def main(argv=None) -> int:
     res = json.loads(path.read_text())
     cfg = load_config(study / "config.toml")
     ds = D.build_dataset(cfg, splits=("test",))
-    b = breakdown(res["ablation"], ds.windows["test"], args.bins)
+    w = ds.windows["test"]
+    tex = window_textures(w, cfg.geometry, cfg.data.target_span_samples)
+    b = breakdown(res["ablation"], w, args.bins, textures=tex)
     b["config"] = res["config"]
     b["config_hash"] = res.get("config_hash")
     b["command"] = f"python -m codesign.breakdown {args.study} --bins {args.bins}"

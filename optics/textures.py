@@ -62,9 +62,14 @@ class Ground(abc.ABC):
     def finest_pixel_m(self) -> float:
         """The finest physical pixel size of the ground's sources, m."""
 
+    @property
+    @abc.abstractmethod
+    def sources(self) -> tuple[Texture, ...]:
+        """The textures the ground is made of; :meth:`texture_index` indexes into them."""
+
     def texture_index(self, x_m, y_m) -> np.ndarray:
-        """Index of the source texture under each point (x, y), m (same shape as x): a
-        ground of one texture answers 0 everywhere; a mosaic overrides this."""
+        """Index into :attr:`sources` of the texture under each point (x, y), m (same shape
+        as x): a ground of one texture answers 0 everywhere; a mosaic overrides this."""
         return np.zeros(np.broadcast(np.asarray(x_m), np.asarray(y_m)).shape, dtype=np.int64)
 
 
@@ -122,6 +127,10 @@ class Texture(Ground):
     @property
     def finest_pixel_m(self) -> float:
         return self.pixel_size_m
+
+    @property
+    def sources(self) -> tuple[Texture, ...]:
+        return (self,)
 
     @property
     def mean(self) -> float:
@@ -205,6 +214,10 @@ class TileMosaic(Ground):
     @property
     def finest_pixel_m(self) -> float:
         return min(t.pixel_size_m for t in self.textures)
+
+    @property
+    def sources(self) -> tuple[Texture, ...]:
+        return tuple(self.textures)
 
     def _choice(self, i: int, j: int) -> tuple[int, float, float]:
         h = hashlib.blake2b(f"{self.seed}:{i}:{j}".encode(), digest_size=12).digest()

@@ -491,7 +491,7 @@ def test_fixed_map_point_6_1_is_table_one_fixed_gabor_cell(result):
 # -------------------------------------------------------------- error against motion
 def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path):
     from codesign import data as D
-    from codesign.breakdown import breakdown, main, regression, window_motion
+    from codesign.breakdown import breakdown, main, regression, window_motion, window_textures
 
     out, res = result
     ds = D.build_dataset(load_config(out / "config.toml"), splits=("test",))
@@ -518,7 +518,14 @@ def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path)
     rm = window_motion(ramp)
     assert rm["accel_m_s2"][0] == pytest.approx(1.7, rel=1e-9)
     assert rm["yaw_rate_rad_s"][0] == pytest.approx(0.8, rel=1e-9)
-    b = breakdown(res["ablation"], w, bins=2)
+    tex = window_textures(w, load_config(out / "config.toml").geometry, 1)
+    # the texture the sensor sees last in each window is the one the mosaic draws there
+    from optics.sampling import sensor_origin_world
+
+    xy = sensor_origin_world(w.poses, load_config(out / "config.toml").geometry).numpy()
+    for j, g in enumerate(w.grounds):
+        assert tex[j] == g.sources[int(g.texture_index(xy[j, -1, 0], xy[j, -1, 1]))].name
+    b = breakdown(res["ablation"], w, bins=2, textures=tex)
     for key, row in b["rows"].items():
         errs = np.array([c["test_err_m_s"] for c in res["ablation"][key]["seeds"].values()])
         assert row["rmse_m_s"] == pytest.approx(np.sqrt(np.mean(errs**2)))
@@ -526,6 +533,10 @@ def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path)
         lo = np.argsort(m["speed_m_s"], kind="stable")[: len(m["speed_m_s"]) // 2]
         assert row["speed_m_s"][0] == pytest.approx(np.sqrt(np.mean(errs[:, lo] ** 2)))
         assert b["bins"]["speed_m_s"][0][1] <= b["bins"]["speed_m_s"][1][0]
+        for name, t in row["texture"].items():
+            sel = np.array([x == name for x in tex])
+            assert t["n_windows"] == sel.sum()
+            assert t["mean_err_m_s"] == pytest.approx(np.mean(errs[:, sel]))
     # a + b v recovers a known line
     v = np.linspace(-1, 1, 50)
     assert regression(v, 0.02 + 0.9 * v) == pytest.approx({"a_m_s": 0.02, "b": 0.9})

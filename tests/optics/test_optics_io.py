@@ -160,6 +160,7 @@ def test_texture_index_names_the_texture_each_raster_pixel_shows():
     np.testing.assert_allclose(r[inner], np.asarray(vals, np.float32)[k[inner]], atol=1e-3)
     # one texture: index 0 everywhere, broadcast like the coordinates
     assert ts[0].texture_index(xx[:3], 0.0).tolist() == np.zeros((3, 200), int).tolist()
+    assert m.sources == tuple(ts) and ts[1].sources == (ts[1],)
 
 
 def test_builtin_names_and_errors():
