@@ -37,6 +37,9 @@ from . import data as D
 from .config import load_config
 from .variants import TEST_ERR, VARIANTS
 
+STILL_M_S = 0.01
+"""A speed below this (m/s) counts as standing still."""
+
 QUANTITIES = {
     "speed_m_s": "|target speed| (m/s)",
     "accel_m_s2": "|forward acceleration| (m/s²)",
@@ -119,6 +122,22 @@ def breakdown(
         for q in motion:
             row[q] = [float(np.sqrt(np.mean(errs[:, which[q] == k] ** 2))) for k in range(bins)]
         row["fit"] = regression(np.tile(target, len(errs)), (errs + target).ravel())
+        # how the speed bins fail: read as standing still (|v_hat| < STILL_M_S), the wrong
+        # direction, or a scale (median v_hat / v over the moving windows)
+        pred = errs + target
+        moving = np.abs(target) >= STILL_M_S
+        row["speed_read_still"] = [
+            float(np.mean(np.abs(pred[:, which["speed_m_s"] == k]) < STILL_M_S))
+            for k in range(bins)
+        ]
+        row["speed_wrong_sign"] = [
+            float(np.mean(np.sign(pred[:, sel]) != np.sign(target[sel])))
+            for sel in (moving & (which["speed_m_s"] == k) for k in range(bins))
+        ]
+        row["speed_median_ratio"] = [
+            float(np.median(pred[:, sel] / target[sel]))
+            for sel in (moving & (which["speed_m_s"] == k) for k in range(bins))
+        ]
         if textures is not None:
             tex = np.asarray(textures)
             row["texture"] = {
@@ -146,6 +165,24 @@ def markdown(b: dict, title: str) -> str:
         lines += ["", f"| {label} | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
         for r in b["rows"].values():
             lines.append(f"| {r['label']} | " + " | ".join(f"{x:.4f}" for x in r[q]) + " |")
+    heads = [f"{lo:.2f}–{hi:.2f}" for lo, hi in b["bins"]["speed_m_s"]]
+    lines += [
+        "",
+        f"How each |target speed| bin fails: the fraction read as standing still (|v̂| < "
+        f"{STILL_M_S} m/s) / the fraction of moving windows read in the wrong direction / the "
+        "median v̂ / v of the moving windows.",
+        "",
+        "| Configuration | " + " | ".join(heads) + " |",
+        "|---" * (len(heads) + 1) + "|",
+    ]
+    for r in b["rows"].values():
+        cells = [
+            f"{a:.2f} / {w:.2f} / {m:.2f}"
+            for a, w, m in zip(
+                r["speed_read_still"], r["speed_wrong_sign"], r["speed_median_ratio"]
+            )
+        ]
+        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
     first = next(iter(b["rows"].values()))
     if "texture" in first:
         names = list(first["texture"])

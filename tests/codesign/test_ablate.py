@@ -533,6 +533,8 @@ def test_breakdown_meets_each_window_error_with_its_own_motion(result, tmp_path)
         lo = np.argsort(m["speed_m_s"], kind="stable")[: len(m["speed_m_s"]) // 2]
         assert row["speed_m_s"][0] == pytest.approx(np.sqrt(np.mean(errs[:, lo] ** 2)))
         assert b["bins"]["speed_m_s"][0][1] <= b["bins"]["speed_m_s"][1][0]
+        pred = errs + w.target.numpy()
+        assert row["speed_read_still"][0] == pytest.approx(np.mean(np.abs(pred[:, lo]) < 0.01))
         for name, t in row["texture"].items():
             sel = np.array([x == name for x in tex])
             assert t["n_windows"] == sel.sum()
