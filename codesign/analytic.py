@@ -12,8 +12,11 @@ last 0.1 s (the speed target's span), centre by circle fit over the window, flat
 windows (never on test windows) by their mean squared error; the ablation does that. The
 predicted variance is the estimator's on independent phase errors, their variance taken from
 a straight-line fit over the span; a window whose signal does not move beyond its
-sample-to-sample noise is read as standing still. The decoder has the TCN's interface:
-``predict(windows) -> (speed, log-variance)``.
+sample-to-sample noise is read as standing still. That test cannot tell a fast carrier from
+noise: a clean tone of phase step phi per sample has std(diff) = 2 sin(phi / 2) std, so any
+carrier above fs arcsin(sqrt(2) / 6) / pi (75.7 Hz at 1 kHz) reads as still: 3.75 m/s at
+h_nom = 20 cm, 1.27 m/s at 6 cm (tests/codesign/test_analytic.py). The decoder has the
+TCN's interface: ``predict(windows) -> (speed, log-variance)``.
 """
 
 from __future__ import annotations

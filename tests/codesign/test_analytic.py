@@ -163,3 +163,21 @@ def test_bad_input_is_named():
         AnalyticalDecoder(xi0=-1.0)
     with pytest.raises(ValueError, match="target"):
         AnalyticalDecoder().calibrate(np.zeros((4, 2, 100)), np.zeros(3))
+
+
+def test_a_carrier_above_the_still_test_limit_is_read_as_standing_still():
+    """The still test compares the signal's spread with its sample-to-sample change; a clean
+    tone of phase step phi has std(diff) = 2 sin(phi / 2) std, so it is read as still once
+    sin(phi / 2) > sqrt(2) / 6: f > fs arcsin(sqrt(2) / 6) / pi = 75.7 Hz at 1 kHz, i.e.
+    3.75 m/s at 20 cm (the paper's conditions) and 1.27 m/s at 6 cm. The limit is
+    documented in docs/results/paper-study/README.md (the analytical row)."""
+    import math
+
+    dec = AnalyticalDecoder(6.0, SensorGeometry(h_nom_m=0.20))
+    f_lim = 1000.0 * math.asin(math.sqrt(2) / 6) / math.pi
+    assert f_lim == pytest.approx(75.74, abs=0.01)
+    v_lim = f_lim / dec.ground_frequency_per_m
+    assert v_lim == pytest.approx(3.746, abs=0.002)
+    v = np.array([0.97, 1.03]) * v_lim
+    sp, _ = dec.predict(_tone(v, dec.ground_frequency_per_m, am=0.0))
+    assert sp[0] == pytest.approx(v[0], rel=1e-6) and sp[1] == 0.0
