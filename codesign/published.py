@@ -303,22 +303,30 @@ def validation_curves(res: dict, src: Path) -> dict:
         if key == "analytic":
             continue
         for s, c in r["seeds"].items():
-            steps, val = read_log(src / c["run"]).validation()
+            log = read_log(src / c["run"])
+            steps, val = log.validation()
+            # the training batches' RMSE over each epoch (RMS of the logged batch RMSEs:
+            # dropout on, reversals drawn): is the row still fitting its own data?
+            ep, rmse = log.columns["epoch"], log.columns["rmse"]
+            train = [float(np.sqrt(np.mean(rmse[ep == e] ** 2))) for e in np.unique(ep)]
             out.setdefault(key, {})[s] = {
                 "steps": steps.tolist(),
                 "val_rmse_m_s": val.tolist(),
+                "train_rmse_m_s": train,
             }
     return out
 
 
 def validation_markdown(curves: dict, summary: dict, fractions=(0.25, 0.5, 0.75, 1.0)) -> str:
-    """Validation RMSE at fractions of the training steps (mean over seeds; the epoch
-    nearest each fraction) beside the final test RMSE: is the row still improving?"""
+    """Training and validation RMSE at fractions of the training steps (mean over seeds; the
+    epoch nearest each fraction) beside the final test RMSE: is the row still improving?"""
     lines = [
         "### Validation RMSE along training",
         "",
-        "Mean over seeds of the validation RMSE (m/s) after the epoch nearest each fraction "
-        "of the training steps, beside the final held-out test RMSE.",
+        "Mean over seeds of the training batches' RMSE over the epoch / the validation RMSE "
+        "after it (m/s), for the epoch nearest each fraction of the training steps, beside "
+        "the final held-out test RMSE. A training RMSE still falling at 100 % means the row "
+        "is limited by its training budget.",
         "",
         "| Configuration | "
         + " | ".join(f"{f:.0%} of steps" for f in fractions)
@@ -326,19 +334,18 @@ def validation_markdown(curves: dict, summary: dict, fractions=(0.25, 0.5, 0.75,
         "|---" * (len(fractions) + 2) + "|",
     ]
     for key, seeds in curves.items():
-        vals = []
+        cells = []
         for f in fractions:
-            at = []
+            val, train = [], []
             for c in seeds.values():
                 st = np.asarray(c["steps"], dtype=np.float64)
                 i = int(np.argmin(np.abs(st - f * st.max())))
-                at.append(c["val_rmse_m_s"][i])
-            vals.append(float(np.mean(at)))
+                val.append(c["val_rmse_m_s"][i])
+                train.append(c["train_rmse_m_s"][i])
+            cells.append(f"{np.mean(train):.3f} / {np.mean(val):.3f}")
         row = summary["rows"][key]
         lines.append(
-            f"| {row['label']} | "
-            + " | ".join(f"{v:.4f}" for v in vals)
-            + f" | {row['rmse_m_s']['mean']:.4f} |"
+            f"| {row['label']} | " + " | ".join(cells) + f" | {row['rmse_m_s']['mean']:.4f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -429,7 +429,12 @@ def test_published_study_rebuilds_its_intervals_from_the_committed_cells(result,
     assert "analytic" not in curves and set(curves) == set(VARIANTS) - {"analytic"}
     lg0 = res["ablation"]["learned_gabor"]["seeds"]["0"]
     steps, val = read_log(out / lg0["run"]).validation()
-    assert curves["learned_gabor"]["0"] == {"steps": steps.tolist(), "val_rmse_m_s": val.tolist()}
+    lg_curve = curves["learned_gabor"]["0"]
+    assert lg_curve["steps"] == steps.tolist() and lg_curve["val_rmse_m_s"] == val.tolist()
+    log = read_log(out / lg0["run"])
+    last = log.columns["rmse"][log.columns["epoch"] == log.columns["epoch"].max()]
+    assert lg_curve["train_rmse_m_s"][-1] == pytest.approx(np.sqrt(np.mean(last**2)))
+    assert len(lg_curve["train_rmse_m_s"]) == len(lg_curve["val_rmse_m_s"])
     md = (dest / "ablation.md").read_text()
     assert "Beside the paper (arXiv 2605.19990, Table I)" in md
     assert "### Validation RMSE along training" in md
