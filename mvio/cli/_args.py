@@ -145,3 +145,28 @@ def renamed(p: argparse.ArgumentParser, old: str, new: str, why: str = "") -> No
     """Make the old spelling ``old`` of flag ``new`` fail with one line naming ``new``
     (hidden from the help; with or without a value)."""
     p.add_argument(old, action=_Renamed, new=new, why=why, dest=f"_renamed_{old[2:]}")
+
+
+def add_gate_args(p: argparse.ArgumentParser) -> None:
+    """The uncertainty gate and median filter of the odometry pipeline
+    (:class:`odometry.signal_proc.GateSettings`), one spelling for every subcommand that
+    decodes speed (odometry, evaluate, diagnose), with the old spelling refused."""
+    from odometry.signal_proc import GateSettings
+    from optics.cliargs import positive_float, positive_int
+
+    p.add_argument(
+        "--max-sigma-m-s",
+        type=positive_float,
+        default=None,
+        metavar="V",
+        help="drop estimates with a predicted std above this, m/s (default: "
+        f"{GateSettings.max_sigma_m_s:g})",
+    )
+    p.add_argument(
+        "--median",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"median filter length, estimates (odd; default: {GateSettings.median_kernel})",
+    )
+    renamed(p, "--max-sigma", "--max-sigma-m-s")

@@ -23,10 +23,10 @@ def scenario_list(text: str) -> tuple[str, ...]:
 
 
 def register(subparsers) -> None:
-    from odometry.signal_proc import STRIDE_MS, GateSettings
+    from odometry.signal_proc import STRIDE_MS
 
     from ..evaluation import SCALES
-    from ._args import add_command, renamed
+    from ._args import add_command, add_gate_args, renamed
 
     p = add_command(
         subparsers,
@@ -86,21 +86,7 @@ def register(subparsers) -> None:
         metavar="S",
         help="moving duration of each trajectory, s (default: the preset's)",
     )
-    p.add_argument(
-        "--max-sigma-m-s",
-        type=positive_float,
-        default=None,
-        metavar="V",
-        help="drop estimates with a predicted std above this, m/s (default: "
-        f"{GateSettings.max_sigma_m_s:g})",
-    )
-    p.add_argument(
-        "--median",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help=f"median filter length, estimates (odd; default: {GateSettings.median_kernel})",
-    )
+    add_gate_args(p)
     p.add_argument(
         "--signals",
         choices=("simulator", "toy"),
@@ -117,7 +103,6 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu", metavar="NAME", help="torch device for the decoder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     renamed(p, "--rate", "--rate-hz")
-    renamed(p, "--max-sigma", "--max-sigma-m-s")
     p.set_defaults(func=run_diagnose_command)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 
-from odometry.signal_proc import GateSettings
 from optics.cliargs import (
     comma_list,
     nonnegative_float,
@@ -14,7 +13,7 @@ from optics.cliargs import (
 )
 
 from ..evaluation import SCALES, UPDATE_RATES_HZ, EvalConfig
-from ._args import add_command, renamed
+from ._args import add_command, add_gate_args, renamed
 
 
 def _per_scale(key: str, fmt=lambda v: f"{v:g}") -> str:
@@ -104,21 +103,7 @@ def register(subparsers) -> None:
         metavar="N",
         help=f"indoor runs with the flow baseline (default: {_per_scale('n_flow')})",
     )
-    p.add_argument(
-        "--max-sigma-m-s",
-        type=positive_float,
-        default=None,
-        metavar="V",
-        help="drop estimates with a predicted std above this, m/s (default: "
-        f"{GateSettings().max_sigma_m_s:g})",
-    )
-    p.add_argument(
-        "--median",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help=f"median filter length, estimates (odd; default: {GateSettings().median_kernel})",
-    )
+    add_gate_args(p)
     p.add_argument(
         "--signals",
         choices=("simulator", "toy"),
@@ -150,7 +135,6 @@ def register(subparsers) -> None:
     )
     p.add_argument("--device", default="cpu", metavar="NAME", help="torch device for the decoder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    renamed(p, "--max-sigma", "--max-sigma-m-s")
     renamed(p, "--rates", "--rates-hz")
     p.set_defaults(func=run_evaluate)
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from odometry.pipeline import OdometrySettings
-from odometry.signal_proc import STRIDE_MS, GateSettings, PreprocessSettings
-from optics.cliargs import positive_float, positive_int
+from odometry.signal_proc import STRIDE_MS, PreprocessSettings
+from optics.cliargs import positive_float
 
-from ._args import add_command, renamed
+from ._args import add_command, add_gate_args, renamed
 
 
 def register(subparsers) -> None:
@@ -58,26 +58,11 @@ def register(subparsers) -> None:
         help="seconds at rest at the start for the gyro bias, s (default: the log's meta "
         "static_s, else detected from the gyro)",
     )
-    p.add_argument(
-        "--max-sigma-m-s",
-        type=positive_float,
-        default=None,
-        metavar="V",
-        help="drop estimates with a predicted std above this, m/s (default: "
-        f"{GateSettings.max_sigma_m_s:g})",
-    )
-    p.add_argument(
-        "--median",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help=f"median filter length, estimates (odd; default: {GateSettings.median_kernel})",
-    )
+    add_gate_args(p)
     p.add_argument(
         "--device", default="cpu", metavar="NAME", help="torch device for a trained decoder"
     )
     renamed(p, "--rate", "--rate-hz")
-    renamed(p, "--max-sigma", "--max-sigma-m-s")
     p.set_defaults(func=run_odometry_command)
 
 
