@@ -86,10 +86,8 @@ from .cells import (
     study_cells,
 )
 from .config import Config, recorded_source
-from .train import (
-    machine_description,
-    restores_torch_threads,
-)
+from .host import machine_description
+from .threads import restores_torch_threads
 from .variants import HEIGHT_RANGES, NOT_RECORDED, TABLES, VARIANTS, range_names
 
 

@@ -40,18 +40,13 @@ from optics.masks import FIXED_GABOR, Mask
 
 from . import data as D
 from .analytic import AnalyticalDecoder
+from .checkpoint import load_checkpoint
 from .config import Config, loads_config
+from .host import machine_description, select_device
 from .run import load_run
 from .run_folder import CHECKPOINT, is_finished, read_metrics
-from .train import (
-    SplitData,
-    error_stats,
-    load_checkpoint,
-    machine_description,
-    predict_split,
-    select_device,
-    train,
-)
+from .splits import SplitData, error_stats, predict_split
+from .train import train
 from .variants import TEST_ERR, VARIANTS, band_mask, range_names, seeded_config
 
 

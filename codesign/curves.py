@@ -69,10 +69,13 @@ from . import data as D
 from .ablation_tables import provenance_text
 from .cells import cell_dir, cell_hash, predict_run, read_cell, train_cell
 from .config import Config, ConfigError, config_from_dict, recorded_source
+from .distributed import Dist
+from .host import machine_description
+from .model import build_mask
 from .run import load_run
 from .run_folder import LOG_FILE, has_checkpoint, is_finished, read_log, read_metrics
+from .splits import evaluate, make_split_data
 from .stats import bootstrap_rmse_ci, paired_bootstrap_rmse_ci
-from .train import Dist, build_mask, evaluate, machine_description, make_split_data
 from .variants import NOT_RECORDED, TEST_ERR
 
 PAPER_RMSE_M_S = 0.004

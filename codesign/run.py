@@ -40,18 +40,12 @@ from optics.io import derive_seed
 from optics.masks import Mask, MaskParams
 
 from . import data as D
+from .checkpoint import CheckpointError, checkpoint_from_bytes
 from .config import Config, load_config
 from .inference import RunDecoder, run_decoder
+from .model import CodesignModel, build_decoder, build_mask
 from .run_folder import RUN_FILES
-from .train import (
-    CheckpointError,
-    CodesignModel,
-    build_decoder,
-    build_mask,
-    checkpoint_from_bytes,
-    make_split_data,
-    seeded_generator,
-)
+from .splits import make_split_data, seeded_generator
 
 MASK_AGREEMENT_REL = 1e-6
 """Largest relative difference between mask_params.toml and the checkpoint's masks."""

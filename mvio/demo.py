@@ -660,7 +660,7 @@ def _log_steps(run: Path) -> int | None:
 
 
 def write_report(out: Path, steps: dict, timings: dict, scale_name: str) -> tuple[Path, Path]:
-    from codesign.train import cpu_model
+    from codesign.host import cpu_model
     from mvio.evaluation import table3_markdown, table4_markdown
     from scenes.calibrate.report import load_summary
 

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import torch
 
+from codesign.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from codesign.config import load_config
+from codesign.model import build_mask
 from codesign.run import RunLoadError, fab_speed_decoder, load_run, mask_params_sha256
 from codesign.tcn import TCN
-from codesign.train import CheckpointError, build_mask, load_checkpoint, save_checkpoint
 from mvio import evaluation as ev
 from mvio.cli import main as mvio
 from mvio.evaluation import EvalConfig, resolve_run, run_evaluation

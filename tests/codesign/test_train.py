@@ -10,16 +10,13 @@ import pytest
 import torch
 
 from codesign import data as D
+from codesign.checkpoint import load_checkpoint
 from codesign.config import load_config
+from codesign.model import CodesignModel, build_mask
 from codesign.run import load_run_decoder
 from codesign.run_folder import TrainError
 from codesign.tcn import TCN, gaussian_nll
-from codesign.train import (
-    CodesignModel,
-    build_mask,
-    load_checkpoint,
-    train,
-)
+from codesign.train import train
 from optics.masks import MaskParams
 
 
@@ -206,8 +203,8 @@ def test_bf16_step_keeps_the_mask_gradients(cfg):
 
 
 def test_automatic_threads_leave_busy_cores_alone(capsys, monkeypatch):
-    import codesign.train as T
-    from codesign.train import configure_threads
+    import codesign.threads as T
+    from codesign.threads import configure_threads
 
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     cores = len(os.sched_getaffinity(0))
@@ -303,7 +300,7 @@ def test_resume_refuses_windows_other_than_the_checkpoints(cfg, tmp_path):
     ],
 )
 def test_automatic_thread_count_from_the_busy_cores(cores, busy, threads, warns):
-    from codesign.train import auto_threads
+    from codesign.threads import auto_threads
 
     n, warning = auto_threads(cores, busy, "sampled")
     assert n == threads and (warning is not None) == warns
@@ -328,7 +325,7 @@ cpu1 200 0 50 255 5 0 0 27 12 0
 
 
 def test_busy_cores_from_two_proc_stat_samples():
-    from codesign.train import busy_cores, cpu_times
+    from codesign.threads import busy_cores, cpu_times
 
     # cpu0: busy 150 of 405 ticks; cpu1: busy 250 of 512 (steal 7 in the total, guest 3 not)
     assert cpu_times(_STAT0) == (400, 917, 2)
@@ -342,7 +339,7 @@ def test_busy_cores_from_two_proc_stat_samples():
 
 
 def test_without_proc_stat_the_load_average_is_the_fallback(monkeypatch, tmp_path):
-    import codesign.train as T
+    import codesign.threads as T
 
     monkeypatch.setattr(T, "PROC_STAT", tmp_path / "no-proc-stat")
     monkeypatch.setattr(T.os, "getloadavg", lambda: (5.0, 5.0, 5.0))

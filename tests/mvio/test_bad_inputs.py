@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from codesign.train import load_checkpoint
+from codesign.checkpoint import load_checkpoint
 from mvio.cli import is_input_error, main
 
 ROOT = Path(__file__).resolve().parents[2]
