@@ -103,7 +103,7 @@ def load_design(*, params: str | Path, h_nom_m: float | None = None) -> Design:
     return Design(mp, geo, source, proc)
 
 
-def load_decoder(spec: str | None, layout: Layout):
+def decoder_from_spec(spec: str | None, layout: Layout):
     """``None``, ``"analytic"`` or ``"package.module:callable"`` -> (decoder, name)."""
     if not spec:
         return None, ""

@@ -11,7 +11,7 @@ from mask_fab.checks import CheckSettings
 from mask_fab.export import (
     Design,
     TrainedDesign,
-    load_decoder,
+    decoder_from_spec,
     load_design,
     make_layout,
     resolve_process,
@@ -88,7 +88,7 @@ def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettin
     if trained is not None:
         dec, name, n_t = trained.decoder, trained.decoder_name, trained.window_samples
     else:
-        (dec, name), n_t = load_decoder(args.decoder, layout), 1000
+        (dec, name), n_t = decoder_from_spec(args.decoder, layout), 1000
     return CheckSettings(
         quadrature_tolerance_deg=args.quadrature_tol_deg,
         monte_carlo_samples=args.mc_samples,

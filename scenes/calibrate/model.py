@@ -287,9 +287,14 @@ def daylight_optics(geometry: SensorGeometry, housing: Housing) -> Illumination:
     )
 
 
-def sky_view_fraction(geometry: SensorGeometry, housing: Housing, gx, gy, h: float) -> np.ndarray:
+def housing_sky_fraction(
+    geometry: SensorGeometry, housing: Housing, gx, gy, h: float
+) -> np.ndarray:
     """Fraction of a uniform sky's irradiance reaching ground points (gx, gy) (sensor frame)
-    past the housing / shield box: optics' :func:`~optics.illumination.sky_view_fraction`."""
+    past this scene's housing / shield box, with the mask plane at height ``h``: optics'
+    :func:`~optics.illumination.sky_view_fraction` (which takes any box by its half side and
+    the heights of its bottom and top) for the box that ``housing`` and ``geometry`` place,
+    on NumPy arrays."""
     ill = daylight_optics(geometry, housing)
     t = torch.as_tensor(np.asarray(gx, dtype=np.float64))
     u = torch.as_tensor(np.asarray(gy, dtype=np.float64))

@@ -28,10 +28,10 @@ from .fit import FitResult, KernelFitter, KernelObs, OpticsLightFit, fit_optics_
 from .model import (
     WeightModel,
     daylight_optics,
+    housing_sky_fraction,
     led_ground_irradiance,
     optics_led_nominal,
     shield_optics,
-    sky_view_fraction,
     tent,
     texel_mean,
     texel_window,
@@ -138,7 +138,7 @@ def _field_full(light: str, cfg, geometry, gx, gy, h) -> np.ndarray:
         return np.full(np.shape(gx), cfg.ambient_irradiance_w_m2)
     if light == "led":
         return texel_mean(lambda x, y: led_ground_irradiance(geometry, cfg.led, x, y, h), gx, gy)
-    return cfg.daylight.irradiance_w_m2 * sky_view_fraction(geometry, cfg.housing, gx, gy, h)
+    return cfg.daylight.irradiance_w_m2 * housing_sky_fraction(geometry, cfg.housing, gx, gy, h)
 
 
 def _nominal_optics(light: str, geometry, *, idealised: bool) -> tuple[Illumination, float]:

@@ -17,8 +17,8 @@ from optics.textures import builtin_texture
 from scenes.calibrate.fit import KernelFitter, KernelObs, fit_optics_light
 from scenes.calibrate.model import (
     WeightModel,
+    housing_sky_fraction,
     optics_field,
-    sky_view_fraction,
     tent,
     texel_mean,
     texel_window,
@@ -212,9 +212,9 @@ def test_led_field_closed_forms():
     )
 
 
-def test_sky_view_fraction_limits_and_a_numerical_integral():
+def test_housing_sky_fraction_limits_and_a_numerical_integral():
     hs = Housing()
-    far = sky_view_fraction(G, hs, np.array([2.0]), np.array([0.0]), 0.06)
+    far = housing_sky_fraction(G, hs, np.array([2.0]), np.array([0.0]), 0.06)
     assert far[0] > 0.999
     # under the shield's centre: the blocked cone, by direct integration over directions
     f, h = G.mask_distance_m, 0.06
@@ -235,7 +235,7 @@ def test_sky_view_fraction_limits_and_a_numerical_integral():
     xt, yt = px + dx * tt, py + dy * tt
     blocked |= ~((np.abs(xb) < a) & (np.abs(yb) < a)) & ((np.abs(xt) < a) & (np.abs(yt) < a))
     expect = 1 - blocked.mean()
-    got = sky_view_fraction(G, hs, np.array([px]), np.array([py]), h)[0]
+    got = housing_sky_fraction(G, hs, np.array([px]), np.array([py]), h)[0]
     assert abs(got - expect) < 0.01, (got, expect)
 
 
