@@ -152,7 +152,8 @@ def add_gate_args(p: argparse.ArgumentParser) -> None:
     (:class:`odometry.signal_proc.GateSettings`), one spelling for every subcommand that
     decodes speed (odometry, evaluate, diagnose), with the old spelling refused."""
     from odometry.signal_proc import GateSettings
-    from optics.cliargs import positive_float, positive_int
+
+    from .argtypes import positive_float, positive_int
 
     p.add_argument(
         "--max-sigma-m-s",

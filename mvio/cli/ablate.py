@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from codesign.variants import TABLES, VARIANTS
-from optics.cliargs import comma_list, positive_int
 
 from ._args import add_command
+from .argtypes import comma_list, positive_int
 from .train import _common, _load
 
 

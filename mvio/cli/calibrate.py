@@ -7,11 +7,11 @@ import sys
 import time
 from pathlib import Path
 
-from optics.cliargs import positive_float
 from scenes.calibrate.pipeline import SCALES
 from scenes.calibrate.renders import LIGHTS
 
 from ._args import add_command, renamed
+from .argtypes import positive_float
 
 
 def register(sub) -> None:

@@ -17,10 +17,10 @@ from mask_fab.export import (
     resolve_process,
 )
 from mask_fab.process import PRINT_SIDES, shipped_processes
-from optics.cliargs import positive_float, positive_int
 
 from ..runs import trained_design
 from ._args import add_command, renamed
+from .argtypes import positive_float, positive_int
 
 
 def _common(p: argparse.ArgumentParser) -> None:

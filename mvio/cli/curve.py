@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from optics.cliargs import comma_list
-
 from ._args import add_command
+from .argtypes import comma_list
 from .train import _common, _load
 
 

@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from optics.cliargs import positive_float, positive_int
+from .argtypes import positive_float, positive_int
 
 SCENARIOS = ("indoor", "outdoor")
 

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import sys
 
-from optics.cliargs import (
+from ..evaluation import SCALES, UPDATE_RATES_HZ, EvalConfig
+from ._args import add_command, add_gate_args, renamed
+from .argtypes import (
     comma_list,
     nonnegative_float,
     nonnegative_int,
     positive_float,
     positive_int,
 )
-
-from ..evaluation import SCALES, UPDATE_RATES_HZ, EvalConfig
-from ._args import add_command, add_gate_args, renamed
 
 
 def _per_scale(key: str, fmt=lambda v: f"{v:g}") -> str:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from odometry.pipeline import OdometrySettings
 from odometry.signal_proc import STRIDE_MS, PreprocessSettings
-from optics.cliargs import positive_float
 
 from ._args import add_command, add_gate_args, renamed
+from .argtypes import positive_float
 
 
 def register(subparsers) -> None:

@@ -7,13 +7,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from optics.cliargs import (
-    finite_float,
-    nonnegative_float,
-    nonnegative_int,
-    positive_float,
-    positive_int,
-)
 from optics.geometry import DETECTOR_NAMES
 from optics.textures import DEFAULT_PIXEL_SIZE_M
 from scenes.config import TERRAINS, Daylight, Housing, Led, SceneConfig, Terrain
@@ -21,6 +14,13 @@ from scenes.outputs import DEFAULT_VOLTS_PER_W_M2
 from scenes.render_folder import MIN_SPP
 
 from ._args import add_command, renamed
+from .argtypes import (
+    finite_float,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 
 
 def register(sub) -> None:

@@ -1,4 +1,5 @@
-"""argparse ``type=`` checks for numeric flags: a bad value is refused at the edge.
+"""argparse ``type=`` checks for the numeric flags of ``mvio``: a bad value is refused at the
+edge.
 
 argparse reports the failure as ``argument --flag: ...`` with exit code 2.
 """

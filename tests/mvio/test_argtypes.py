@@ -2,7 +2,7 @@ import argparse
 
 import pytest
 
-from optics.cliargs import comma_list
+from mvio.cli.argtypes import comma_list
 
 
 def test_comma_list_parses_ints_and_floats_and_names_the_bad_token():
