@@ -163,7 +163,11 @@ class Scenario:
     Attributes:
         environment: ``indoor`` or ``outdoor`` (the table columns).
         synth: overrides of :class:`codesign.synth.SynthSettings` (motion, vibration, height).
-        robot: the skid-steer robot on this ground (scrub, slip, slope).
+        robot: the skid-steer robot on this ground (scrub, slip, slope): the *ideal*
+            wheels, whose slip averages out over a run.
+        realistic_run_slip_std: the *realistic* wheels' per-run slip offset (standard
+            deviation, a slip ratio), fitted to the paper's Leo Rover's Encoders + IMU drift
+            by ``python tools/fit_wheel_slip.py`` (:mod:`mvio.wheels`).
         gyro: the gyro model.
         illumination: keyword arguments of :class:`optics.simulator.Illumination`.
         lighting_change: relative standard deviation of a slow lighting gain (clouds,
@@ -177,6 +181,7 @@ class Scenario:
     environment: str
     synth: dict
     robot: bl.SkidSteerRobot
+    realistic_run_slip_std: float = 0.0
     gyro: GyroModel = GyroModel()
     illumination: dict = field(default_factory=dict)
     lighting_change: float = 0.0
@@ -197,6 +202,8 @@ INDOOR = Scenario(
         "p_reverse": 0.1,
     },
     robot=bl.SkidSteerRobot(scrub_factor=1.45, slip_mean=0.01, slip_std=0.01),
+    # the paper's 1.62 % mean drift on 24 other 60 s indoor runs (ideal wheels: 0.73 %)
+    realistic_run_slip_std=0.0394,
     illumination={"ambient": 0.4, "led_irradiance": 0.8, "led_xy_m": (0.0, 0.06)},
     lighting_change=0.03,
     flicker=0.05,
@@ -218,6 +225,9 @@ OUTDOOR = Scenario(
         slip_per_accel_s2_m=0.08,
         slope_rms_rad=0.08,
     ),
+    # the ideal wheels already drift 1.77 % on 24 other 60 s outdoor runs, more than the
+    # paper's 1.37 %: no offset
+    realistic_run_slip_std=0.0,
     illumination={"ambient": 1.0},
     lighting_change=0.3,
     lighting_corr_s=8.0,
@@ -617,7 +627,16 @@ def evaluate_trajectory(
     te, ws = bl.simulate_wheel_encoders(traj, spec.scenario.robot, seed=spec.seed + 2)
     enc = bl.encoder_odometry(te, ws, spec.scenario.robot.track_width_m, start_pose=start)
     enc_imu = bl.encoder_imu_odometry(te, ws, gt, gw, bias, start_pose=start)
-    for name, est in (("encoders", enc), ("encoders_imu", enc_imu)):
+    # the same wheels and seed plus the realistic per-run slip offset (mvio.wheels)
+    real = bl.realistic_robot(spec.scenario.robot, spec.scenario.realistic_run_slip_std)
+    te_r, ws_r = bl.simulate_wheel_encoders(traj, real, seed=spec.seed + 2)
+    enc_imu_real = bl.encoder_imu_odometry(te_r, ws_r, gt, gw, bias, start_pose=start)
+    methods = (
+        ("encoders", enc),
+        ("encoders_imu", enc_imu),
+        ("encoders_imu_realistic", enc_imu_real),
+    )
+    for name, est in methods:
         rec["methods"][name] = evaluate_pair(est, ref)
         write_estimate_tum(tum / f"{name}.tum", est, ref)
     plots["enc_imu_x"] = np.interp(ref.t_s, enc_imu.t_s, enc_imu.x_m)
@@ -692,7 +711,11 @@ def _ate_key(aligned: bool) -> str:
 def table3_markdown(records: list[dict], rates, aligned: bool = ATE_ALIGN_DEFAULT) -> str:
     """Table III (Minimalist Odometry Performance) in the paper's layout; an environment
     without trajectories is left out (the caption says so)."""
-    rows = [("Encoders", "encoders"), ("Encoders + IMU", "encoders_imu")]
+    rows = [
+        ("Encoders", "encoders"),
+        ("Encoders + IMU", "encoders_imu"),
+        ("Encoders + IMU, realistic wheels", "encoders_imu_realistic"),
+    ]
     rows += [(f"4-Pixel + IMU ({_rate_label(r)})", f"ours_{r}hz") for r in rates]
     n = {env: sum(r["environment"] == env for r in records) for env in ("indoor", "outdoor")}
     envs = tuple(e for e in ("indoor", "outdoor") if n[e]) or ("indoor", "outdoor")
@@ -733,7 +756,19 @@ def table3_markdown(records: list[dict], rates, aligned: bool = ATE_ALIGN_DEFAUL
                 s = _mean_std(cells[(key, env)][j])
                 out.append(f"**{s}**" if best[(env, j)] == key and s != "n/a" else s)
         lines.append("| " + " | ".join(out) + " |")
+    lines += ["", WHEELS_NOTE]
     return "\n".join(lines) + "\n"
+
+
+WHEELS_NOTE = (
+    "Encoders + IMU: *ideal* wheels slip by a slow process that averages out over a run, the "
+    "best case after calibration (about 1 % of distance: Pentzer et al., J. Field Robotics "
+    "2014); *realistic* wheels add one uncalibrated slip offset per run, fitted to the "
+    "paper's Leo Rover (Encoders + IMU drift 1.62 % indoors, 1.37 % outdoors, arXiv "
+    "2605.19990 Table III; `python tools/fit_wheel_slip.py`). The realistic row mimics the "
+    "paper's robot; outdoors the ideal wheels already drift more than it, so the two rows "
+    "are the same there."
+)
 
 
 def _rate_label(rate: int) -> str:

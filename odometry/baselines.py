@@ -8,8 +8,18 @@ one. The wheel surface speeds are
     v_L = (v - omega chi B / 2) (1 + s_L),   v_R = (v + omega chi B / 2) (1 + s_R),
 
 with s a per-wheel longitudinal slip (a slowly varying random process plus a term growing
-with acceleration), and, on undulating ground, a factor 1 / cos(slope) (the wheels roll
-over the 3-D surface, longer than its plan). Each wheel's encoder counts whole ticks of its
+with acceleration, plus an optional offset that is constant over one run), and, on undulating
+ground, a factor 1 / cos(slope) (the wheels roll over the 3-D surface, longer than its plan).
+
+Ideal and realistic wheels. The slow slip process averages out over a run, so the defaults
+(1 +- 1 % slip) are the best case after calibration: learned instantaneous-centre-of-rotation
+odometry predicted a tracked skid-steer vehicle's position to 0.42 m over 40.5 m of travel,
+about 1 % (Pentzer, Brennan and Reichard, J. Field Robotics, 2014). An uncalibrated robot's
+slip depends on the surface, the tyres and the load, and does not average out:
+``run_slip_std`` draws one offset per run, the same for the four wheels
+(:func:`realistic_robot`; ``mvio.evaluation`` fits it to the paper's Leo Rover).
+
+Each wheel's encoder counts whole ticks of its
 cumulative angle; speeds are tick differences over the encoder period. The *Encoders*
 odometry takes v as the mean of the four wheels and omega as the right-minus-left difference
 over the geometric track width (so it overestimates turning by chi); *Encoders + IMU* keeps
@@ -30,7 +40,7 @@ forward speed is integrated at the frame rate with the gyro.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -62,6 +72,9 @@ class SkidSteerRobot:
         slip_per_accel_s2_m: extra slip per m/s^2 of |acceleration|.
         slope_rms_rad: RMS ground slope seen by the wheels (0 on a flat floor).
         slope_corr_s: correlation time of the slope process (s).
+        run_slip_std: standard deviation of a slip offset drawn once per run (dimensionless
+            ratio; 0: none, the calibrated robot). Drawn from its own random stream, so the
+            other processes of a seed are the same with and without it.
     """
 
     wheel_radius_m: float = 0.0650
@@ -75,6 +88,27 @@ class SkidSteerRobot:
     slip_per_accel_s2_m: float = 0.05
     slope_rms_rad: float = 0.0
     slope_corr_s: float = 3.0
+    run_slip_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("slip_std", "slope_rms_rad", "run_slip_std"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise BaselineError(f"SkidSteerRobot.{name} must be finite and >= 0, got {v}")
+
+
+def realistic_robot(robot: SkidSteerRobot, run_slip_std: float) -> SkidSteerRobot:
+    """``robot`` with an uncalibrated per-run slip offset of standard deviation
+    ``run_slip_std`` (the other parameters, hence every other random process, unchanged)."""
+    return replace(robot, run_slip_std=float(run_slip_std))
+
+
+def run_slip_offset(robot: SkidSteerRobot, seed: int) -> float:
+    """The per-run slip offset of ``robot`` for ``seed``: N(0, run_slip_std^2), from a
+    stream of its own (``SeedSequence([seed, 1])``); 0 when ``run_slip_std`` is 0."""
+    if robot.run_slip_std == 0:
+        return 0.0
+    return float(np.random.default_rng([int(seed), 1]).normal(0.0, robot.run_slip_std))
 
 
 def _ar1(rng, n: int, dt: float, corr_s: float, std: float) -> np.ndarray:
@@ -111,7 +145,7 @@ def simulate_wheel_encoders(traj: Trajectory, robot: SkidSteerRobot | None = Non
         ],
         axis=1,
     )
-    slip += r.slip_per_accel_s2_m * np.abs(acc)[:, None]
+    slip += r.slip_per_accel_s2_m * np.abs(acc)[:, None] + run_slip_offset(r, seed)
     slope = np.interp(t, tc, _ar1(rng, tc.size, 0.05, r.slope_corr_s, r.slope_rms_rad))
     surface = side * (1.0 + slip) / np.cos(slope)[:, None]
     angle = np.concatenate([np.zeros((1, 4)), np.cumsum(surface[:-1] * dt, axis=0)], axis=0)

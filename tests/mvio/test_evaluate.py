@@ -43,6 +43,12 @@ def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
         # skid-steer scrub: yaw from the wheels is far worse than from the gyro
         assert m["encoders"]["drift_percent"] > 3 * m["encoders_imu"]["drift_percent"]
         assert m["ours_100hz"]["kept_fraction"] > 0.9
+        # realistic wheels: the same run plus a per-run slip offset (none outdoors)
+        real, ideal = m["encoders_imu_realistic"], m["encoders_imu"]
+        if r["environment"] == "outdoor":
+            assert real == ideal
+        else:
+            assert real["drift_percent"] != ideal["drift_percent"]
     flow = recs["indoor_00"]["flow"]
     assert flow["16"]["measurements_per_s"] == 16 * 16 * 30 and flow["ours"]["rate_hz"] == 15
     assert recs["outdoor_00"]["flow"] == {}
@@ -71,6 +77,7 @@ def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
     assert labels == [
         "Encoders",
         "Encoders + IMU",
+        "Encoders + IMU, realistic wheels",
         "4-Pixel + IMU (100 Hz)",
         "4-Pixel + IMU (15 Hz)",
     ]
@@ -159,7 +166,7 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
     assert s["config"]["signals"] == "simulator"
     for rec in s["trajectories"]:
         m = rec["methods"]
-        assert set(m) == {"ours_30hz", "encoders", "encoders_imu"}
+        assert set(m) == {"ours_30hz", "encoders", "encoders_imu", "encoders_imu_realistic"}
         # simulated signals through the whole chain: the decoded speed follows the
         # reference (a wrong sign or a time shift would decorrelate it) and the trajectory
         # stays within 10 % of the path length of the reference (2.3 % and 6.6 % measured)

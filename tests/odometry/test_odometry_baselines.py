@@ -114,3 +114,32 @@ def test_slip_makes_encoders_overestimate_distance():
     robot = SkidSteerRobot(slip_mean=0.05, slip_std=0.0, slip_per_accel_s2_m=0.0)
     t, ws = simulate_wheel_encoders(tr, robot, seed=2)
     assert np.mean(ws) == pytest.approx(0.3 * 1.05, rel=3e-3)
+
+
+def test_run_slip_offset_scales_distance_and_leaves_other_processes_alone():
+    """A per-run slip offset d multiplies every wheel's mean speed by (1 + d) on a straight
+    run; the slow slip process and the slope stay those of the same seed without it."""
+    from odometry.baselines import realistic_robot, run_slip_offset
+
+    tr = straight_run(0.3, 10.0, 1000)
+    base = SkidSteerRobot(slip_mean=0.0, slip_std=0.01, slip_per_accel_s2_m=0.0)
+    real = realistic_robot(base, 0.02)
+    assert run_slip_offset(base, 7) == 0.0
+    d = run_slip_offset(real, 7)
+    assert d != 0.0 and d == run_slip_offset(real, 7)  # one value per (robot, seed)
+    _, w0 = simulate_wheel_encoders(tr, base, seed=7)
+    _, w1 = simulate_wheel_encoders(tr, real, seed=7)
+    # surface speed v (1 + s + d): the ratio of the means is (1 + s + d) / (1 + s) ~ 1 + d
+    assert np.mean(w1) / np.mean(w0) == pytest.approx(1 + d, abs=2e-4)
+    # offsets over seeds: zero mean, the requested spread
+    ds = np.array([run_slip_offset(real, s) for s in range(4000)])
+    assert abs(ds.mean()) < 4 * 0.02 / math.sqrt(ds.size)
+    assert ds.std() == pytest.approx(0.02, rel=0.05)
+
+
+@pytest.mark.parametrize("field", ["run_slip_std", "slip_std", "slope_rms_rad"])
+def test_skid_steer_robot_rejects_negative_spreads(field):
+    from odometry.baselines import BaselineError
+
+    with pytest.raises(BaselineError, match=field):
+        SkidSteerRobot(**{field: -0.01})
