@@ -599,6 +599,7 @@ def _summary(out: Path, facts: dict) -> list[str]:
         envs = [e for e in ("indoor", "outdoor") if any(r["environment"] == e for r in rec)]
         ours = [_mean_drift(rec, key, e) for e in envs]
         enc = [_mean_drift(rec, "encoders_imu", e) for e in envs]
+        real = [_mean_drift(rec, "encoders_imu_realistic", e) for e in envs]
         rate = int(key[len("ours_") : -len("hz")])
         pd, po = paper.TABLE_III_DRIFT_PCT["ours_1000hz"], paper.TABLE_III_DRIFT_PCT["encoders_imu"]
         bullets.append(
@@ -608,7 +609,15 @@ def _summary(out: Path, facts: dict) -> list[str]:
             + " / ".join(envs)
             + " against "
             + " / ".join(f"{_num(x)} %" for x in enc)
-            + f" for Encoders + IMU ({runs}); the paper's Table III has "
+            + " for Encoders + IMU with ideal wheels"
+            + (
+                " and "
+                + " / ".join(f"{_num(x)} %" for x in real)
+                + " with realistic ones (fitted to the paper's robot)"
+                if all(x is not None for x in real)
+                else ""
+            )
+            + f" ({runs}); the paper's Table III has "
             f"{pd['indoor']:.2f} % indoor / {pd['outdoor']:.2f} % outdoor against "
             f"{po['indoor']:.2f} % / {po['outdoor']:.2f} % "
             f"({_docs_link('results/odometry/README.md', out, 'the odometry study')})."

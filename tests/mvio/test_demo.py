@@ -64,6 +64,9 @@ def test_report_opens_with_its_summary_and_shows_no_internal_keys(demo):
     assert f"{paper.TABLE_I_RMSE_M_S['learned_gabor']:.3f}" in summary
     assert f"{paper.TABLE_III_DRIFT_PCT['ours_1000hz']['indoor']:.2f} % indoor" in summary
     assert "What this scale can and cannot show." in summary
+    # the odometry bullet gives both wheel baselines, the realistic one fitted to the paper
+    assert "Encoders + IMU with ideal wheels and " in summary
+    assert "with realistic ones (fitted to the paper's robot)" in summary
     assert summary.count("What this scale can") == 1 and "docs/results/study" in summary
     internal = (
         "rel_rms_detectors",
