@@ -103,15 +103,11 @@ def test_an_import_circle_is_reported_with_its_modules(tmp_path):
 
 # Imports of another module's private names that stay for now, each with its reason; an
 # entry that no longer matches an import fails the test below (delete it).
-_CLI = "mvio/cli's shared helpers are being reworked in their own change"
+_CLI = (
+    "the names are public but their module mvio.cli._args is not; making it public renames "
+    "the import of every mvio/cli module"
+)
 PRIVATE_IMPORTS_ALLOWED = {
-    "mvio/cli/ablate.py: mvio.cli.train._common": _CLI,
-    "mvio/cli/ablate.py: mvio.cli.train._load": _CLI,
-    "mvio/cli/curve.py: mvio.cli.train._common": _CLI,
-    "mvio/cli/curve.py: mvio.cli.train._load": _CLI,
-    "mvio/cli/export_mask.py: mvio.cli.check_mask._common": _CLI,
-    "mvio/cli/export_mask.py: mvio.cli.check_mask._settings": _CLI,
-    "mvio/cli/export_mask.py: mvio.cli.check_mask._trained": _CLI,
     "tests/mvio/test_cli_usability.py: mvio.cli._args.SWITCH_ACTIONS": _CLI,
     "tests/mvio/test_cli_usability.py: mvio.cli._args.HelpFormatter": _CLI,
 }

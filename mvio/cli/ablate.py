@@ -6,7 +6,7 @@ from codesign.variants import TABLES, VARIANTS
 
 from ._args import add_command
 from .argtypes import comma_list, positive_int
-from .train import _common, _load
+from .train import add_config_args, config_from_args
 
 
 def _ablate(args) -> int:
@@ -19,7 +19,7 @@ def _ablate(args) -> int:
     )
     variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
     res = ablate(
-        _load(args),
+        config_from_args(args),
         args.out,
         tables=tables,
         variants=variants,
@@ -44,7 +44,7 @@ def register(sub) -> None:
         "Gaussian envelope and the analytical decoder on one data set, and the train x test "
         "height-range table; writes ablation.md, height.md and results.json under --out.",
     )
-    _common(a)
+    add_config_args(a)
     a.add_argument(
         "--tables",
         metavar="LIST",

@@ -23,7 +23,9 @@ from ._args import add_command, renamed
 from .argtypes import positive_float, positive_int
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def add_design_args(p: argparse.ArgumentParser) -> None:
+    """The flags check-mask and export-mask share: the process profile, height and print
+    side of the design, and the Monte Carlo's samples, tolerance and decoder."""
     p.add_argument(
         "--process",
         metavar="NAME",
@@ -65,7 +67,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     renamed(p, "--h-nom", "--h-nom-m")
 
 
-def _trained(args) -> TrainedDesign | None:
+def trained_from_args(args) -> TrainedDesign | None:
     """The run of ``--run`` (:func:`mvio.runs.trained_design`; None without ``--run``)."""
     if not args.run:
         return None
@@ -82,7 +84,9 @@ def _trained(args) -> TrainedDesign | None:
     return tr
 
 
-def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettings:
+def check_settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettings:
+    """The fabrication checks' settings from the flags: the decoder of ``trained`` (the
+    run of ``--run``), else that of ``--decoder``."""
     if args.mc_samples < 1:
         raise ValueError(f"--mc-samples must be >= 1, got {args.mc_samples}")
     if trained is not None:
@@ -101,7 +105,7 @@ def _settings(args, layout, trained: TrainedDesign | None = None) -> CheckSettin
 def _check(args) -> int:
     if (args.file is None) == (args.run is None):
         raise ValueError("give exactly one of FILE or --run RUN")
-    trained = _trained(args)
+    trained = trained_from_args(args)
     if trained is not None:
         design = trained.design
     else:
@@ -127,7 +131,7 @@ def _check(args) -> int:
                 )
             from mask_fab.export import check_artwork
 
-            report = check_artwork(f, lambda lay: _settings(args, lay))
+            report = check_artwork(f, lambda lay: check_settings(args, lay))
             print(report.text())
             return 0 if report.ok else 1
         if not (f.is_dir() or f.suffix.lower() == ".toml"):
@@ -141,7 +145,7 @@ def _check(args) -> int:
     layout = make_layout(design, proc)
     from mask_fab.checks import run_checks
 
-    report = run_checks(layout, _settings(args, layout, trained))
+    report = run_checks(layout, check_settings(args, layout, trained))
     print(report.text())
     return 0 if report.ok else 1
 
@@ -168,5 +172,5 @@ def register(subparsers) -> None:
         help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
         "speed RMSE (default: none, give FILE)",
     )
-    _common(c)
+    add_design_args(c)
     c.set_defaults(func=_check)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ._args import add_command
 from .argtypes import comma_list
-from .train import _common, _load
+from .train import add_config_args, config_from_args
 
 
 def _curve(args) -> int:
@@ -14,7 +14,7 @@ def _curve(args) -> int:
 
     sets = load_override_sets(args.overrides) if args.overrides else None
     plan = plan_curve(
-        _load(args),
+        config_from_args(args),
         args.out,
         windows=list(args.windows),
         schedules=[s.strip() for s in args.schedules.split(",")],
@@ -45,7 +45,7 @@ def register(sub) -> None:
         "curve_steps.png and curve_windows.png. Rerunning the same command reuses finished "
         "runs and continues interrupted ones (docs/codesign.md).",
     )
-    _common(p)
+    add_config_args(p)
     p.add_argument(
         "--windows",
         required=True,

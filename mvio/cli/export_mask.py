@@ -15,18 +15,18 @@ from mask_fab.export import (
 )
 
 from ._args import add_command
-from .check_mask import _common, _settings, _trained
+from .check_mask import add_design_args, check_settings, trained_from_args
 
 
 def _export(args) -> int:
     fmt = format_for(args.out, args.format)
-    trained = _trained(args)
+    trained = trained_from_args(args)
     if trained is not None:
         design = trained.design
     else:
         design = load_design(params=args.params, h_nom_m=args.h_nom_m)
     proc = resolve_process(args.process, design, args.print_side)
-    settings = _settings(args, make_layout(design, proc), trained)
+    settings = check_settings(args, make_layout(design, proc), trained)
     report, path = export_mask(
         design, proc, args.out, fmt, settings=settings, force=args.force, title=args.title or ""
     )
@@ -66,5 +66,5 @@ def register(subparsers) -> None:
         "--title", metavar="TEXT", help="free text printed in the text block (default: none)"
     )
     e.add_argument("--force", action="store_true", help="write even if a hard rule fails")
-    _common(e)
+    add_design_args(e)
     e.set_defaults(func=_export)

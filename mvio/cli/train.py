@@ -35,7 +35,10 @@ def config_arg(text: str) -> str:
     )
 
 
-def _load(args) -> object:
+def config_from_args(args) -> object:
+    """The experiment config the flags of :func:`add_config_args` select (``--config`` with
+    ``--size-factor``, ``--seed``, ``--device``, ... applied), shared by train, ablate and
+    curve."""
     if args.light is not None and args.calibration is None:
         raise ValueError(
             f"--light {args.light} needs --calibration CALIBRATION.toml (from mvio calibrate): "
@@ -59,7 +62,9 @@ def _load(args) -> object:
     return cfg
 
 
-def _common(p: argparse.ArgumentParser, config_help: str = "") -> None:
+def add_config_args(p: argparse.ArgumentParser, config_help: str = "") -> None:
+    """The experiment flags of train, ablate and curve (``--config``, ``--out`` and what
+    :func:`config_from_args` applies to the config)."""
     p.add_argument(
         "--config",
         required=not config_help,
@@ -144,7 +149,7 @@ def _train(args) -> int:
     if not args.resume:
         if args.config is None:
             raise ValueError("--config is required (unless --resume)")
-        cfg = _load(args)  # validated before the folder is created
+        cfg = config_from_args(args)  # validated before the folder is created
         res = train(
             cfg,
             out,
@@ -177,7 +182,7 @@ def register(sub) -> None:
         "simulator. Writes config.toml, split.json, mask_params.toml, checkpoint.pt, log.csv, "
         "tb/ and metrics.json under --out. Runs under torchrun for DistributedDataParallel.",
     )
-    _common(p, " (no default: needed unless --resume)")
+    add_config_args(p, " (no default: needed unless --resume)")
     p.add_argument(
         "--resume",
         action="store_true",
