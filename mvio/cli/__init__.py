@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = (
     "calibrate",
     "train",
     "ablate",
+    "fixed_map",
     "curve",
     "evaluate",
     "odometry",

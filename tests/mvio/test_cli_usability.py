@@ -250,8 +250,8 @@ def test_top_level_help_lists_the_work_in_order_and_starts_with_demo():
     listed = [ln.split()[0] for ln in out.splitlines() if ln.startswith("    ") and ln.split()]
     listed = [n for n in listed if n in names]
     assert listed == [m.replace("_", "-") for m in SUBCOMMAND_MODULES]
-    work = ["demo", "simulate", "render", "calibrate", "train", "ablate", "curve", "evaluate",
-            "odometry", "check-mask", "export-mask", "export-decoder"]  # fmt: skip
+    work = ["demo", "simulate", "render", "calibrate", "train", "ablate", "fixed-map", "curve",
+            "evaluate", "odometry", "check-mask", "export-mask", "export-decoder"]  # fmt: skip
     assert [n for n in listed if n in work] == work
     assert "Start with 'mvio demo --out runs/demo'" in out
 
@@ -463,3 +463,19 @@ def test_simulate_records_every_setting_in_the_npz(tmp_path):
         None,
     )
     assert s["texture_scale_m_per_px"] == 5e-4
+
+
+def test_fixed_map_refuses_a_grid_point_outside_the_mask_bounds_in_one_line(tmp_path):
+    """A bad grid value is a user error (rc 2, one line naming the value), found before any
+    data are prepared, and nothing is written that looks like a map."""
+    out = tmp_path / "map"
+    rc, _, err = run_cli(
+        ["fixed-map", "--config", "tiny", "--out", str(out), "--xi0", "4,99", "--sigma", "1"]
+    )
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "xi0 = 99 is outside" in err
+    assert not (out / "fixed_map.json").exists()
+    rc, _, err = run_cli(
+        ["fixed-map", "--config", "tiny", "--out", str(out), "--xi0", "4,4", "--sigma", "1"]
+    )
+    assert rc == 2 and "distinct" in err
