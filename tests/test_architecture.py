@@ -101,16 +101,10 @@ def test_an_import_circle_is_reported_with_its_modules(tmp_path):
     ]
 
 
-# Imports of another module's private names that stay for now, each with its reason; an
-# entry that no longer matches an import fails the test below (delete it).
-_CLI = (
-    "the names are public but their module mvio.cli._args is not; making it public renames "
-    "the import of every mvio/cli module"
-)
-PRIVATE_IMPORTS_ALLOWED = {
-    "tests/mvio/test_cli_usability.py: mvio.cli._args.SWITCH_ACTIONS": _CLI,
-    "tests/mvio/test_cli_usability.py: mvio.cli._args.HelpFormatter": _CLI,
-}
+# Imports of another module's private names that stay for now, each with its reason
+# ("FILE: module.name": "why"); an entry that no longer matches an import fails the test
+# below (delete it). None stay.
+PRIVATE_IMPORTS_ALLOWED: dict[str, str] = {}
 
 
 def test_no_module_imports_another_modules_private_names():

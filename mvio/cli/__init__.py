@@ -46,7 +46,7 @@ command's options, each with its default and unit."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ._args import CommandParser
+    from .parsing import CommandParser
 
     parser = CommandParser(
         prog="mvio",

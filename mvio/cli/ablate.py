@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from codesign.variants import TABLES, VARIANTS
 
-from ._args import add_command
 from .argtypes import comma_list, positive_int
+from .parsing import add_command
 from .train import add_config_args, config_from_args
 
 

@@ -10,8 +10,8 @@ from pathlib import Path
 from scenes.calibrate.pipeline import SCALES
 from scenes.calibrate.renders import LIGHTS
 
-from ._args import add_command, renamed
 from .argtypes import positive_float
+from .parsing import add_command, renamed
 
 
 def register(sub) -> None:

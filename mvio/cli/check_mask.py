@@ -19,8 +19,8 @@ from mask_fab.export import (
 from mask_fab.process import PRINT_SIDES, shipped_processes
 
 from ..runs import trained_design
-from ._args import add_command, renamed
 from .argtypes import positive_float, positive_int
+from .parsing import add_command, renamed
 
 
 def add_design_args(p: argparse.ArgumentParser) -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._args import add_command
 from .argtypes import comma_list
+from .parsing import add_command
 from .train import add_config_args, config_from_args
 
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..demo import DEMO_SCALES, run_demo
-from ._args import add_command
+from .parsing import add_command
 
 
 def register(sub) -> None:

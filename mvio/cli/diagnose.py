@@ -26,7 +26,7 @@ def register(subparsers) -> None:
     from odometry.signal_proc import STRIDE_MS
 
     from ..evaluation import SCALES
-    from ._args import add_command, add_gate_args, renamed
+    from .parsing import add_command, add_gate_args, renamed
 
     p = add_command(
         subparsers,

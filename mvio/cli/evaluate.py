@@ -5,7 +5,6 @@ from __future__ import annotations
 import sys
 
 from ..evaluation import SCALES, UPDATE_RATES_HZ, EvalConfig
-from ._args import add_command, add_gate_args, renamed
 from .argtypes import (
     comma_list,
     nonnegative_float,
@@ -13,6 +12,7 @@ from .argtypes import (
     positive_float,
     positive_int,
 )
+from .parsing import add_command, add_gate_args, renamed
 
 
 def _per_scale(key: str, fmt=lambda v: f"{v:g}") -> str:

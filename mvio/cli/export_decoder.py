@@ -6,7 +6,7 @@ from pathlib import Path
 
 from codesign.onnx_export import OPSET
 
-from ._args import add_command
+from .parsing import add_command
 
 
 def _export(args) -> int:

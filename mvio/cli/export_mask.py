@@ -14,8 +14,8 @@ from mask_fab.export import (
     resolve_process,
 )
 
-from ._args import add_command
 from .check_mask import add_design_args, check_settings, trained_from_args
+from .parsing import add_command
 
 
 def _export(args) -> int:

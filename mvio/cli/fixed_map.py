@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ._args import add_command
 from .argtypes import comma_list, positive_int
+from .parsing import add_command
 from .train import add_config_args, config_from_args
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from odometry.pipeline import OdometrySettings
 from odometry.signal_proc import STRIDE_MS, PreprocessSettings
 
-from ._args import add_command, add_gate_args, renamed
 from .argtypes import positive_float
+from .parsing import add_command, add_gate_args, renamed
 
 
 def register(subparsers) -> None:

@@ -13,7 +13,6 @@ from scenes.config import TERRAINS, Daylight, Housing, Led, SceneConfig, Terrain
 from scenes.outputs import DEFAULT_VOLTS_PER_W_M2
 from scenes.render_folder import MIN_SPP
 
-from ._args import add_command, renamed
 from .argtypes import (
     finite_float,
     nonnegative_float,
@@ -21,6 +20,7 @@ from .argtypes import (
     positive_float,
     positive_int,
 )
+from .parsing import add_command, renamed
 
 
 def register(sub) -> None:

@@ -19,8 +19,8 @@ from optics.calibration import LIGHT_NAMES
 from optics.simulator import PATHS
 from optics.textures import BUILTIN_NAMES, DEFAULT_PIXEL_SIZE_M
 
-from ._args import add_command, renamed
 from .argtypes import finite_float, positive_float
+from .parsing import add_command, renamed
 
 STRAIGHT_RUN = {"speed_m_s": 0.2, "duration_s": 2.0}
 """The straight run simulated without ``--trajectory``: its speed (m/s) and duration (s)."""

@@ -9,8 +9,8 @@ from pathlib import Path
 from codesign.config import load_config, shipped_configs, with_calibration
 from optics.calibration import LIGHT_NAMES
 
-from ._args import add_command, did_you_mean, renamed
 from .argtypes import positive_float, positive_int
+from .parsing import add_command, did_you_mean, renamed
 
 DEFAULT_LIGHT = "daylight"
 """The calibrated light trained on with ``--calibration`` and no ``--light``."""

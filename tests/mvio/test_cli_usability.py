@@ -20,7 +20,7 @@ import pytest
 import mvio.cli.train as train_cli
 from codesign.config import shipped_configs
 from mvio.cli import SUBCOMMAND_MODULES, build_parser, main
-from mvio.cli._args import SWITCH_ACTIONS
+from mvio.cli.parsing import SWITCH_ACTIONS
 
 
 def run_cli(argv: list) -> tuple[int, str, str]:
@@ -118,7 +118,7 @@ def test_every_option_states_its_default_and_unit():
 
 
 def test_the_help_rule_catches_a_missing_default_unit_or_unit_name():
-    from mvio.cli._args import HelpFormatter
+    from mvio.cli.parsing import HelpFormatter
 
     p = argparse.ArgumentParser(formatter_class=HelpFormatter)
     p.add_argument("--speed", type=float, default=0.2, help="straight-run speed, m/s")
