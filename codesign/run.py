@@ -1,6 +1,7 @@
 """The one loader of a trained run folder: decoder, masks, geometry, split, config, hashes.
 
     run = load_run("runs/robot")            # TrainedRun, decoder on the CPU
+    run = load_run("paper-tcn")             # a shipped model by name (codesign.shipped)
     run.decoder.predict(windows)            # the run's TCN (codesign.inference.RunDecoder)
     run.mask()                              # optics Mask of RUN/mask_params.toml (fixed)
     load_run_decoder("runs/robot")          # load_run("runs/robot").decoder
@@ -21,6 +22,11 @@ one raises :class:`RunLoadError` naming the file:
 Content hashes (sha256, hex) identify what the run computes, independent of the folder's
 name: ``checkpoint_sha256`` of the checkpoint file's bytes, ``masks_sha256`` of the mask
 parameters (:func:`mask_params_sha256`). Evaluation caches are keyed on them.
+
+``load_run`` also takes the name of a shipped model (:mod:`codesign.shipped`: a run folder
+installed with the package, with a model card): an existing path comes first, a name that
+is neither is an error listing the shipped names. A folder holding a ``card.json`` is
+checked file by file against the card's sha256 before anything is read from it.
 """
 
 from __future__ import annotations
@@ -45,6 +51,14 @@ from .config import Config, load_config
 from .inference import RunDecoder, run_decoder
 from .model import CodesignModel, build_decoder, build_mask
 from .run_folder import RUN_FILES
+from .shipped import (
+    CARD_FILE,
+    ShippedModelError,
+    is_shipped_name,
+    names_text,
+    shipped_model_dir,
+    verify_model_files,
+)
 from .splits import make_split_data, seeded_generator
 
 MASK_AGREEMENT_REL = 1e-6
@@ -70,6 +84,8 @@ class TrainedRun:
         masks_sha256: :func:`mask_params_sha256` of ``masks``.
         mask_state: the checkpoint's mask state dict (:meth:`model` loads it into the
             config's mask).
+        model_name: the shipped model's name when loaded by name, else None.
+        card: the folder's model card (``card.json``, verified), None for a plain run.
     """
 
     run_dir: Path
@@ -81,10 +97,13 @@ class TrainedRun:
     checkpoint_sha256: str
     masks_sha256: str
     mask_state: dict | None = field(default=None, repr=False, compare=False)
+    model_name: str | None = None
+    card: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def name(self) -> str:
-        return str(self.run_dir)
+        """The shipped model's name, else the folder as given."""
+        return self.model_name or str(self.run_dir)
 
     def mask(self) -> Mask:
         """A fresh, fixed (not learnable) optics Mask of the run's masks."""
@@ -148,16 +167,40 @@ def _check_masks_match(mp: MaskParams, ckpt_masks: MaskParams, mask_file: Path, 
         )
 
 
-def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> TrainedRun:
-    """Load and validate a trained run folder (see the module docstring).
+def resolve_run_dir(run_dir: str | Path) -> tuple[Path, str | None]:
+    """(folder, shipped model name or None) of ``run_dir``: an existing folder as it is,
+    else the shipped model of that name (:func:`codesign.shipped.shipped_model_dir`).
 
     Raises:
-        RunLoadError: the folder is missing or not a run, or one of its files is missing,
-            unreadable, or inconsistent with the others (the message names the file).
+        RunLoadError: neither a folder nor a shipped model (the message lists the shipped
+            names).
     """
     run = Path(run_dir)
-    if not run.is_dir():
-        raise RunLoadError(f"run folder not found: {str(run)!r}")
+    if run.is_dir():
+        return run, None
+    if is_shipped_name(run_dir):
+        return shipped_model_dir(str(run_dir)), str(run_dir)
+    raise RunLoadError(
+        f"run folder not found: {str(run)!r} (nor a shipped model; shipped models: {names_text()})"
+    )
+
+
+def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> TrainedRun:
+    """Load and validate a trained run folder, or a shipped model by name (see the module
+    docstring).
+
+    Raises:
+        RunLoadError: the folder is missing or not a run (and not a shipped model's name),
+            one of its files is missing, unreadable, or inconsistent with the others, or
+            differs from the folder's model card (the message names the file).
+    """
+    run, model_name = resolve_run_dir(run_dir)
+    card = None
+    if (run / CARD_FILE).is_file():
+        try:
+            card = verify_model_files(run)
+        except ShippedModelError as e:
+            raise RunLoadError(str(e)) from e
     missing = [f for f in RUN_FILES if not (run / f).is_file()]
     if len(missing) == len(RUN_FILES):
         raise RunLoadError(
@@ -215,6 +258,8 @@ def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> Trained
         checkpoint_sha256=hashlib.sha256(data).hexdigest(),
         masks_sha256=mask_params_sha256(masks),
         mask_state=ckpt["mask"],
+        model_name=model_name,
+        card=card,
     )
 
 
@@ -225,18 +270,32 @@ def load_run_decoder(run_dir: str | Path, device: str | torch.device = "cpu") ->
 
 
 def heldout_windows(
-    run_dir: str | Path, split: str = "test", batch: int = 64
+    run_dir: str | Path | TrainedRun,
+    split: str = "test",
+    batch: int = 64,
+    n: int | None = None,
+    progress: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """A run's held-out windows as its decoder saw them in the final evaluation: (B, 2, T)
     zero-mean (s_cos, s_sin) volts through the run's learned masks, the electronics noise
     drawn as :func:`evaluate` draws it (same seed, same batches), and the targets (B,) m/s.
-    Decoding them gives metrics.json's errors (single-process runs)."""
+    Decoding them gives metrics.json's errors (single-process runs).
+
+    ``n``: only the split's first ``n`` windows (a reproducible subset: the same windows,
+    the noise drawn as for ``n`` windows in batches of ``batch``; with ``n`` < ``batch``
+    the draws differ from the full evaluation's, so the errors agree with it up to the
+    electronics noise only)."""
     if split not in D.SPLITS:
         raise ValueError(f"split must be one of {list(D.SPLITS)}, got {split!r}")
-    run = load_run(run_dir)
+    run = run_dir if isinstance(run_dir, TrainedRun) else load_run(run_dir)
     cfg, model = run.config, run.model()
     ds = D.build_dataset(cfg, splits=(split,))
-    sd = make_split_data(ds.windows[split], model.mask, cfg, desc=f"prepare {split}")
+    windows = ds.windows[split]
+    if n is not None:
+        if not 1 <= n <= len(windows):
+            raise ValueError(f"n must be in [1, {len(windows)}], got {n}")
+        windows = windows.select(slice(0, n))
+    sd = make_split_data(windows, model.mask, cfg, desc=f"prepare {split}", progress=progress)
     g = seeded_generator(derive_seed(cfg.seed, 0, "eval"), torch.device("cpu"))
     out = []
     with torch.no_grad():
@@ -245,6 +304,17 @@ def heldout_windows(
             x = D.to_windows(model.optical(sd.source(idx)), cfg.electronics, generator=g)
             out.append(x.numpy())
     return np.concatenate(out), sd.windows.target.numpy().astype(np.float64)
+
+
+def heldout_errors(
+    run: str | Path | TrainedRun, split: str = "test", n: int | None = None
+) -> np.ndarray:
+    """Per-window errors (prediction - target, m/s) of a run's decoder on its held-out
+    windows (:func:`heldout_windows`, the first ``n`` of them where given)."""
+    tr = run if isinstance(run, TrainedRun) else load_run(run)
+    x, target = heldout_windows(tr, split, n=n, progress=False)
+    speed, _ = tr.decoder.predict(x)
+    return np.asarray(speed, np.float64) - target
 
 
 def fab_speed_decoder(decoder: RunDecoder) -> Callable[[np.ndarray, np.ndarray, float], np.ndarray]:
