@@ -22,13 +22,10 @@ import torch
 
 from codesign import data as D
 from codesign.config import load_config
+from codesign.host import machine_description
 from codesign.run import load_run
-from codesign.train import (
-    machine_description,
-    make_split_data,
-    predict_split,
-    train,
-)
+from codesign.splits import make_split_data, predict_split
+from codesign.train import train
 from codesign.variants import HEIGHT_RANGES, band_mask, seeded_config
 
 
@@ -90,13 +87,25 @@ def main(argv=None) -> None:
                     predict_split(model, sd, torch.device("cpu"), seed=0)
                     we, ce = _since(t0)
                     pred_s = (we / len(sd), ce / len(sd))
+        # per step: the difference of the two runs, which cancels the fixed cost (set-up,
+        # validation). On busy cores the difference can be lost in the noise (<= 0); then
+        # the long run's time per step, which includes the fixed cost, is an upper bound.
         dk = args.steps_long - args.steps_short
-        per_step[key] = ((times[1][0] - times[0][0]) / dk, (times[1][1] - times[0][1]) / dk)
+        diff = [(times[1][j] - times[0][j]) / dk for j in (0, 1)]
+        bound = not all(d > 0 for d in diff)
+        if bound:
+            diff = [times[1][j] / args.steps_long for j in (0, 1)]
+        per_step[key] = tuple(diff)
         print(
             f"{key:14s}: step (batch {cfg.train.batch_size}) {per_step[key][0]:.3f} s wall, "
             f"{per_step[key][1]:.3f} s CPU; prepare {prep_s[key][0] * 1e3:.1f} ms wall, "
             f"{prep_s[key][1] * 1e3:.1f} ms CPU per window; predict {pred_s[0] * 1e3:.1f} ms "
             f"wall, {pred_s[1] * 1e3:.1f} ms CPU per window; views {mib[key]:.2f} MiB/window"
+            + (
+                " (step: upper bound, the two runs' difference was lost in the noise)"
+                if bound
+                else ""
+            )
         )
     # projection (CPU seconds; a single-threaded run takes about as long in wall time)
     spe = -(-d.n_train_windows // full.train.batch_size)

@@ -32,15 +32,12 @@ import numpy as np
 
 from codesign import data as D
 from codesign.config import load_config
+from codesign.model import build_mask
 from codesign.run import load_run
 from codesign.run_folder import has_checkpoint, is_finished
+from codesign.splits import make_split_data, predict_split
 from codesign.stats import mean_std, paired_delta_rmse_ci, paired_t_ci
-from codesign.train import (
-    build_mask,
-    make_split_data,
-    predict_split,
-    train,
-)
+from codesign.train import train
 from optics.io import atomic_write_text, derive_seed
 
 GROUNDS = ("flat", "undulating")

@@ -38,14 +38,11 @@ from torch.nn import functional as F
 
 from codesign import data as D
 from codesign.config import load_config
+from codesign.model import CodesignModel, build_mask
+from codesign.splits import make_split_data
 from codesign.tcn import TCN, Dropout, TCNSettings
-from codesign.train import (
-    CodesignModel,
-    build_mask,
-    configure_threads,
-    make_split_data,
-    training_step,
-)
+from codesign.threads import configure_threads
+from codesign.train import training_step
 
 
 @dataclass

@@ -24,7 +24,8 @@ import torch
 from codesign import data as D
 from codesign import tcn as T
 from codesign.config import load_config
-from codesign.train import build_mask, train
+from codesign.model import build_mask
+from codesign.train import train
 
 # two-sided 95 % Student-t quantiles by degrees of freedom
 T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306}

@@ -76,9 +76,6 @@ from .splits import (
     SplitData,
     evaluate,
     make_split_data,
-    # benchmarks/terrain_training.py and benchmarks/study_cost.py still import predict_split
-    # from here: delete it once they import it from codesign.splits, its owner (issue 28)
-    predict_split,  # noqa: F401
     seeded_generator,
 )
 from .tcn import gaussian_nll, mse_loss

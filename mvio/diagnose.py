@@ -874,7 +874,7 @@ def test_window_data(run, n_windows: int | None = None, progress: bool = True) -
     import torch
 
     from codesign import data as D
-    from codesign.train import make_split_data
+    from codesign.splits import make_split_data
     from optics.io import derive_seed
     from optics.sampling import sensor_origin_world
 
@@ -888,7 +888,7 @@ def test_window_data(run, n_windows: int | None = None, progress: bool = True) -
     sd = make_split_data(w, run.mask, cfg, desc="prepare test", progress=progress)
     g = torch.Generator().manual_seed(derive_seed(cfg.seed, 0, "eval"))
     xs = []
-    for i0 in range(0, len(sd), 64):  # the batches and draws of codesign.train.evaluate
+    for i0 in range(0, len(sd), 64):  # the batches and draws of codesign.splits.evaluate
         idx = torch.arange(i0, min(len(sd), i0 + 64))
         xs.append(D.to_windows(sd.source(idx), cfg.electronics, generator=g).numpy())
     v_hat, logvar = run.decoder.predict(np.concatenate(xs))
@@ -1044,7 +1044,7 @@ def provenance(run, command: str) -> dict:
     """Run, hashes, command, machine and date of a budget."""
     import torch
 
-    from codesign.train import machine_description
+    from codesign.host import machine_description
 
     return {
         "run": run.name,
