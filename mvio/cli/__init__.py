@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = (
     "fixed_map",
     "curve",
     "evaluate",
+    "simulate_log",
     "odometry",
     "diagnose",
     "check_mask",

@@ -7,6 +7,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from codesign.shipped import names_text
 from mask_fab.checks import CheckSettings
 from mask_fab.export import (
     Design,
@@ -169,8 +170,8 @@ def register(subparsers) -> None:
     c.add_argument(
         "--run",
         metavar="RUN",
-        help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
-        "speed RMSE (default: none, give FILE)",
+        help=f"trained run folder or shipped model ({names_text()}; docs/models.md): its masks "
+        "and geometry, and its TCN for the Monte Carlo speed RMSE (default: none, give FILE)",
     )
     add_design_args(c)
     c.set_defaults(func=_check)

@@ -6,6 +6,8 @@ import argparse
 import shlex
 import sys
 
+from codesign.shipped import names_text
+
 from .argtypes import positive_float, positive_int
 
 SCENARIOS = ("indoor", "outdoor")
@@ -44,7 +46,8 @@ def register(subparsers) -> None:
         "--run",
         required=True,
         metavar="RUN",
-        help="trained run folder, or 'analytical' (trajectories only: no test split)",
+        help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
+        "'analytical' (trajectories only: no test split)",
     )
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (everything is written here)"

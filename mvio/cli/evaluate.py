@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from codesign.shipped import names_text
+
 from ..evaluation import SCALES, UPDATE_RATES_HZ, EvalConfig
 from .argtypes import (
     comma_list,
@@ -41,7 +43,8 @@ def register(subparsers) -> None:
         "--run",
         required=True,
         metavar="RUN",
-        help="trained run folder, or 'analytical' for the phase decoder with the Fixed Gabor mask",
+        help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
+        "'analytical' for the phase decoder with the Fixed Gabor mask",
     )
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (everything is written here)"

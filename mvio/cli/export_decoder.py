@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from codesign.onnx_export import OPSET
+from codesign.shipped import names_text
 
 from .parsing import add_command
 
@@ -50,7 +51,11 @@ def register(sub) -> None:
         "MACs per update and weight bytes measured from each graph.",
     )
     p.add_argument(
-        "--run", required=True, type=Path, metavar="RUN", help="run folder of mvio train"
+        "--run",
+        required=True,
+        type=Path,
+        metavar="RUN",
+        help=f"run folder of mvio train, or a shipped model ({names_text()}; docs/models.md)",
     )
     p.add_argument(
         "--out", required=True, type=Path, metavar="ONNX", help="output .onnx file (float32)"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 
+from codesign.shipped import names_text
 from mask_fab.export import (
     FORMATS,
     export_mask,
@@ -54,8 +55,8 @@ def register(subparsers) -> None:
     src.add_argument(
         "--run",
         metavar="RUN",
-        help="trained run folder: its masks and geometry, and its TCN for the Monte Carlo "
-        "speed RMSE",
+        help=f"trained run folder or shipped model ({names_text()}; docs/models.md): its masks "
+        "and geometry, and its TCN for the Monte Carlo speed RMSE",
     )
     src.add_argument("--params", metavar="TOML", help="mask parameter TOML ([mask] table)")
     e.add_argument(

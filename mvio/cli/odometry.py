@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from codesign.shipped import names_text
 from odometry.pipeline import OdometrySettings
 from odometry.signal_proc import STRIDE_MS, PreprocessSettings
 
@@ -25,7 +26,8 @@ def register(subparsers) -> None:
         "--run",
         required=True,
         metavar="RUN",
-        help="trained run folder, or 'analytical' for the phase decoder (Fixed Gabor mask)",
+        help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
+        "'analytical' for the phase decoder (Fixed Gabor mask)",
     )
     p.add_argument(
         "--log", required=True, metavar="LOG", help="recording log: an NPZ file or a CSV folder"
