@@ -36,7 +36,7 @@ from .sampling import (
     widened_radius,
 )
 from .settings import OpticsSettings, SettingsError, check_fast_sampling, film_count
-from .terrain import cast_view, clearance_m, ground_shape
+from .terrain import cast_grid, cast_view, clearance_m, ground_shape
 from .weights import (
     BlurredProfiles,
     band_weights_y,
@@ -393,11 +393,15 @@ def _shaped_samples(shape, poses, h, sl, centres, raster, g, geometry, illuminat
     sc = ((f + h[:, sl]) / f)[..., None, None]
     rot = shape.rotation(poses, sl)
     o3 = (centres[:, sl, 0], centres[:, sl, 1], p[..., 4])
+    light = not illumination.uniform
     out = []
     for qx, qy in geometry.photodiode_xy_m.tolist():
-        lx = g[None, None, None, :] - qx / sc
-        ly = g[None, None, :, None] - qy / sc
-        wx, wy, pc, nc = cast_view(shape, rot, o3, (qx, qy), f, lx, ly, not illumination.uniform)
+        if shape.terrain is not None and shape.model == "rays":
+            wx, wy, pc, nc = cast_grid(shape, rot, o3, (qx, qy), f, g, g, sc[..., 0, 0], light)
+        else:
+            lx = g[None, None, None, :] - qx / sc
+            ly = g[None, None, :, None] - qy / sc
+            wx, wy, pc, nc = cast_view(shape, rot, o3, (qx, qy), f, lx, ly, light)
         s = sample_points(raster, wx, wy)
         if not illumination.uniform:
             s = s * illumination.irradiance_at(pc, nc, geometry).float()

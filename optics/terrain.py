@@ -20,6 +20,7 @@ raster nodes) or onto its local tangent plane (:func:`intersect_plane`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -228,7 +229,8 @@ class TerrainRaster:
 
     image: (B, 3, ny, nx) float64 channels H, dH/dx, dH/dy at x = x0 + j pitch,
     y = y0 + i pitch; x0, y0, pitch: (B,) float64. h_max, h_min: (B,) the highest and
-    lowest node of each window's raster (the ray caster's bracket; made once, here).
+    lowest node of each window's raster (the ray caster's bracket; made once, here);
+    slope_max: the steepest node's |grad H| over every window.
     """
 
     image: torch.Tensor
@@ -238,11 +240,15 @@ class TerrainRaster:
     bounded: bool = True  # raise for points beyond it (an array field: its edge value holds)
     h_max: torch.Tensor | None = None
     h_min: torch.Tensor | None = None
+    slope_max: float = 0.0
 
     def __post_init__(self) -> None:
         heights = self.image[:, 0].flatten(1)
         object.__setattr__(self, "h_max", heights.amax(1))
         object.__setattr__(self, "h_min", heights.amin(1))
+        img = self.image[:1] if self.image.stride(0) == 0 else self.image  # one shared field
+        slope = torch.hypot(img[:, 1], img[:, 2])
+        object.__setattr__(self, "slope_max", float(slope.max()))
 
     def lookup_flat(
         self, b: torch.Tensor, x: torch.Tensor, y: torch.Tensor
@@ -520,6 +526,45 @@ def intersect_rays(
     return x, y, oz + tau * dz, tau, hx, hy
 
 
+def newton_rays(
+    raster: TerrainRaster,
+    origin: Sequence[torch.Tensor],
+    direction: Sequence[torch.Tensor],
+    tol_m: float = 1e-9,
+    max_iterations: int = 12,
+) -> tuple[torch.Tensor, ...] | None:
+    """:func:`intersect_rays`' hits by plain Newton from the datum, every ray at once (one
+    ``grid_sample`` and a dozen tensor passes per step, no bracket bookkeeping), or None
+    when any ray does not settle: not converged to ``tol_m`` in ``max_iterations`` steps,
+    an iterate outside the bracket of :func:`intersect_rays` or a step where the ray runs
+    along the ground (dG/dtau >= 0). Where it returns, every ray sits on the one root of
+    its bracket that Newton from the datum reaches without leaving it, as
+    :func:`intersect_rays`' safeguarded steps do (they are the same steps there); callers
+    fall back to :func:`intersect_rays` on None. Returns (x, y, z, tau, H_x, H_y)."""
+    ox, oy, oz = origin
+    dx, dy, dz = direction
+    sh = [ox.shape[0]] + [1] * (ox.ndim - 1)
+    lo = (oz - raster.h_max.view(sh) - 1e-9) / -dz
+    hi = (oz - raster.h_min.view(sh) + 1e-9) / -dz
+    tau = torch.clamp(oz / -dz, lo, hi)
+    for _ in range(max_iterations):
+        x, y = torch.addcmul(ox, tau, dx), torch.addcmul(oy, tau, dy)
+        h, hx, hy = raster.lookup(x, y, check=False)
+        g = torch.addcmul(oz, tau, dz) - h
+        if float(g.abs().max()) < tol_m:
+            break
+        dg = dz - hx * dx - hy * dy
+        tau = tau - g / dg
+        if bool((dg >= 0).any() or (tau <= lo).any() or (tau >= hi).any()):
+            return None
+    else:
+        return None
+    if bool((tau <= 0).any()):
+        raise SettingsError("the ground is above the sensor (a ray meets it behind its origin)")
+    raster.check(x, y)
+    return x, y, oz + tau * dz, tau, hx, hy
+
+
 def intersect_plane(
     point: Sequence[torch.Tensor],
     slope: Sequence[torch.Tensor],
@@ -548,7 +593,7 @@ def intersect_plane(
     return ox + tau * dx, oy + tau * dy, oz + tau * dz, tau
 
 
-TERRAIN_MODELS = ("rays", "plane")
+TERRAIN_MODELS = ("rays", "rays_exact", "plane")
 
 
 @dataclass(frozen=True)
@@ -556,9 +601,13 @@ class GroundShape:
     """The ground's shape and the chassis attitude for one batch of windows (checked).
 
     terrain: the height-field raster, or None (the plane z = 0); attitude: (B, T, 2)
-    (pitch_rad, roll_rad); model: ``rays`` (every ray meets the bilinear height field) or
-    ``plane`` (every ray of detector k meets the tangent plane of the ground where the ray
-    from q_k straight down the chassis's -z meets it: one exact cast per detector and step).
+    (pitch_rad, roll_rad); model: ``rays`` (the rays meet the bilinear height field; the
+    fast path casts every ``GRID_STRIDE``-th row and column of its grid exactly and the
+    rest onto the hits' heights interpolated between them, :func:`cast_grid`),
+    ``rays_exact`` (every ray cast exactly: the fast path's slow reference for ``rays``;
+    the reference path always casts every ray) or ``plane`` (every ray of detector k
+    meets the tangent plane of the ground where the ray from q_k straight down the
+    chassis's -z meets it: one exact cast per detector and step).
     """
 
     terrain: TerrainRaster | None
@@ -624,7 +673,7 @@ def cast_view(
         tau = -src[2] / d[2]
         x, y, z = src[0] + tau * d[0], src[1] + tau * d[1], torch.zeros_like(tau)
         hx = hy = torch.zeros_like(tau)
-    elif shape.model == "rays":
+    elif shape.model in ("rays", "rays_exact"):
         x, y, z, tau, hx, hy = intersect_rays(shape.terrain, src, d)
     else:
         zero = torch.zeros_like(origin[0])
@@ -636,6 +685,104 @@ def cast_view(
         hx, hy = widen(sx).expand_as(x), widen(sy).expand_as(x)
     if not light:  # uniform light needs only where the rays land
         return x, y, None, None
+    p = apply_t(rot, [x - o[0], y - o[1], z - o[2]])
+    norm = torch.sqrt(1.0 + hx * hx + hy * hy)
+    n = apply_t(rot, [-hx / norm, -hy / norm, 1.0 / norm])
+    return x, y, p, n
+
+
+GRID_STRIDE = 2
+"""Terrain model ``rays`` on the fast path's grid: every 2nd row and column of rays (and
+the last) is cast exactly, the rest meet the height their hits have by cubic-spline
+interpolation across the grid (:func:`cast_grid`; 1: every ray exact)."""
+GRID_MAX_SLOPE = 1.2
+"""... on ground no steeper than this (``TerrainRaster.slope_max``); steeper ground (where
+a crest can hide the ground behind it from the footprint's rays, and the hits' heights
+change abruptly across the grid) has every ray cast exactly: at 8 mm r.m.s. on a 5 cm
+wavelength (slopes to 4.5) the interpolated heights were 1.5e-3 off in the optical signal."""
+
+
+@functools.lru_cache(maxsize=64)
+def _spline_rows(n: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes (every ``stride``-th of 0 .. n-1, and n-1) and the (n, nodes) matrix of
+    not-a-knot cubic spline interpolation from values at the nodes to every index."""
+    from scipy.interpolate import CubicSpline
+
+    nodes = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    if nodes.size == n:
+        return nodes, np.eye(n)
+    return nodes, CubicSpline(nodes, np.eye(nodes.size), axis=0)(np.arange(n))
+
+
+def spline_matrix(n: int, stride: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(node indices (m,) long, interpolation matrix (n, m)) on ``like``'s device, dtype."""
+    nodes, mat = _spline_rows(int(n), max(1, int(stride)))
+    return (
+        torch.from_numpy(nodes).to(like.device),
+        torch.from_numpy(mat).to(device=like.device, dtype=like.dtype),
+    )
+
+
+def cast_grid(
+    shape: GroundShape,
+    rot: torch.Tensor,
+    origin: Sequence[torch.Tensor],
+    q: Sequence[float],
+    f: float,
+    gx: torch.Tensor,
+    gy: torch.Tensor,
+    sc: torch.Tensor,
+    light: bool = True,
+    stride: int | None = None,
+):
+    """:func:`cast_view` for the fast path's grid: chassis directions (lx_j, ly_i) =
+    (gx_j - q_x / s, gy_i - q_y / s), gx (nx,), gy (ny,), s = sc (B, t), onto a terrain.
+
+    The rays of every ``stride``-th row and column (and the last; default ``GRID_STRIDE``,
+    1 on ground steeper than ``GRID_MAX_SLOPE``) are cast exactly
+    (:func:`newton_rays`, else :func:`intersect_rays`); the height of every other ray's hit
+    is the not-a-knot cubic spline across the grid through those hits' heights, and the ray
+    meets that height (a smooth ground: the hits' heights vary on the field's wavelength,
+    many grid rows; ``tests/optics/test_optics_terrain.py`` and
+    ``benchmarks/terrain_cast.py`` give the signals' distance from every ray cast exactly).
+    With ``light`` the ground's slopes at the hits are looked up on the raster. Returns
+    what :func:`cast_view` returns, each (B, t, ny, nx)."""
+    raster = shape.terrain
+    if stride is None:
+        stride = GRID_STRIDE if raster.slope_max <= GRID_MAX_SLOPE else 1
+    ix, ux = spline_matrix(gx.numel(), stride, gx)
+    iy, uy = spline_matrix(gy.numel(), stride, gy)
+    b, t = rot.shape[:2]
+
+    def widen(v):
+        return v.view(b, t, 1, 1)
+
+    one = torch.ones_like(origin[0])
+    r = apply(rot, [one * float(q[0]), one * float(q[1]), one * f])
+    src = [widen(c + r[i]) for i, c in enumerate(origin)]  # photodiode, world
+    qx, qy = widen(float(q[0]) / sc), widen(float(q[1]) / sc)
+
+    def rays(xs, ys):  # world directions of the rays through columns xs, rows ys
+        lx = xs[None, None, None, :] - qx  # (B, t, 1, nx)
+        ly = ys[None, None, :, None] - qy  # (B, t, ny, 1)
+        return apply(rot, [lx, ly, torch.full_like(lx, -f)])
+
+    dc = rays(gx[ix], gy[iy])
+    full = dc[0].shape
+    srcc = [c.expand(full) for c in src]
+    dc = [c.expand(full) for c in dc]
+    hits = newton_rays(raster, srcc, dc)
+    if hits is None:
+        hits = intersect_rays(raster, srcc, dc)
+    z = torch.matmul(torch.matmul(uy, hits[2]), ux.T)  # (B, t, ny, nx)
+    d = rays(gx, gy)
+    tau = (src[2] - z) / -d[2]
+    x, y = src[0] + tau * d[0], src[1] + tau * d[1]
+    raster.check(x, y)
+    if not light:
+        return x, y, None, None
+    _, hx, hy = raster.lookup(x, y)
+    o = [widen(c) for c in origin]
     p = apply_t(rot, [x - o[0], y - o[1], z - o[2]])
     norm = torch.sqrt(1.0 + hx * hx + hy * hy)
     n = apply_t(rot, [-hx / norm, -hy / norm, 1.0 / norm])

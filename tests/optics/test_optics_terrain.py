@@ -196,6 +196,50 @@ def test_fast_matches_reference_on_undulating_ground_and_tilted_chassis(model, a
         assert float(torch.corrcoef(torch.stack([a[0], b[0]]))[0, 1]) >= 0.999
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "amp,light", [(1e-3, Illumination()), (2e-3, LED), (8e-3, Illumination(ambient=0.7))]
+)
+def test_interpolated_grid_casts_match_every_ray_cast_exactly(amp, light):
+    """Terrain model ``rays`` on the fast path (every GRID_STRIDE-th row and column of rays
+    cast, the hits' heights in between by cubic spline: ``optics.terrain.cast_grid``)
+    against ``rays_exact`` (every ray cast), over 5 cm fields of 1, 2 (LED) and 8 mm r.m.s.
+    with pitch and roll varying (8 mm is steeper than ``GRID_MAX_SLOPE``: every ray cast,
+    where interpolation was 1.5e-3 off in the optical signal). Tolerances: optical signals
+    1e-4 relative (measured 1e-6 at 1 mm), mean-removed differential signals 3e-3
+    (measured 1.4e-4 and 2.9e-4 at 1 mm on the evaluation's outdoor run), an order below
+    the fast path's distance from the reference path (the test above: 1.1-1.8 %)."""
+    tex = builtin_texture("gravel")
+    poses = run(n=24, v=2.0)
+    t = poses[:, 0]
+    att = np.stack([0.05 * np.sin(2 * math.pi * 20 * t), 0.03 + 0 * t], 1)
+    kw = dict(terrain=HeightField.gaussian(amp, 0.05, seed=4), attitude=att, illumination=light)
+    grid = sim(poses, tex, "fast", terrain_model="rays", **kw)
+    exact = sim(poses, tex, "fast", terrain_model="rays_exact", **kw)
+    planar = sim(poses, tex, "fast", illumination=light)
+    assert rel_rms(grid.optical, exact.optical) <= 1e-4
+    for a, b, c in (
+        (grid.s_cos, exact.s_cos, planar.s_cos),
+        (grid.s_sin, exact.s_sin, planar.s_sin),
+    ):
+        a, b, c = a - a.mean(), b - b.mean(), c - c.mean()
+        assert rel_rms(a, b) <= 3e-3
+        assert rel_rms(c, b) > 0.03  # the terrain matters to these signals
+
+
+def test_spline_matrix_interpolates_cubics_exactly_and_keeps_the_nodes():
+    from optics.terrain import spline_matrix
+
+    like = torch.zeros(1, dtype=torch.float64)
+    for n, stride in ((80, 2), (81, 2), (41, 4), (7, 1)):
+        nodes, mat = spline_matrix(n, stride, like)
+        assert int(nodes[0]) == 0 and int(nodes[-1]) == n - 1
+        x = torch.arange(n, dtype=torch.float64) / n
+        for f in (1 + 0 * x, x, x**2 - 0.3 * x**3):
+            torch.testing.assert_close(mat @ f[nodes], f, rtol=0, atol=1e-12)
+        torch.testing.assert_close(mat[nodes], torch.eye(nodes.numel(), dtype=torch.float64))
+
+
 def test_fast_gradient_through_terrain_matches_central_differences():
     """d(sum w s)/d(raw xi0) by autograd against central differences, on undulating ground
     under a tilted chassis. The views are prepared once (they depend on the mask only
