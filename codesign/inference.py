@@ -6,7 +6,9 @@
 ``windows`` are (s_cos, s_sin) in volts at 1 kHz (:func:`odometry.signal_proc.extract_windows`
 makes them); each window is made zero-mean per channel here as well (idempotent), as in
 training. ``speed`` (B,) is the forward speed in m/s, ``logvar`` (B,) the log of its
-predicted variance in (m/s)^2, both float64 numpy arrays. The decoder also carries what the
+predicted variance in (m/s)^2, both float64 numpy arrays. On the CPU a TCN decodes large
+calls in onnxruntime (``ONNX_MIN_WINDOWS``): the same window graph as
+:mod:`codesign.onnx_export`'s, faster than torch's eager kernels. The decoder also carries what the
 run was trained for: ``config``, ``geometry``, ``mask_params``, ``window_samples``, and
 ``kind``, the run's decoder (``"tcn"`` or ``"streaming"``, the config's ``decoder``).
 
@@ -32,6 +34,12 @@ from .config import Config
 from .streaming import StreamingDecoder
 from .tcn import TCN
 
+ONNX_MIN_WINDOWS = 256
+"""A CPU TCN decodes calls of at least this many windows (and every call after the first
+such) in onnxruntime: the same graph, exported once per decoder, 2-3x faster per window
+than torch on the 2-core EPYC (``benchmarks/decoder_throughput.py``), outputs equal to
+~1e-6 (``tests/codesign/test_inference.py``). 0: always torch."""
+
 
 class RunDecoder:
     """A run's decoder (TCN or streaming) in evaluation mode (CPU unless a device is given)."""
@@ -50,6 +58,23 @@ class RunDecoder:
         self.mask_params = mask_params
         self.run_dir = run_dir
         self.window_samples = config.data.window_samples
+        self._ort = None
+
+    def _onnx(self, n_windows: int) -> bool:
+        """Whether a call of ``n_windows`` windows runs in onnxruntime: a CPU TCN, once
+        calls are big enough to pay for the export (``ONNX_MIN_WINDOWS``), or always after."""
+        if self.kind != "tcn" or self.device.type != "cpu" or not ONNX_MIN_WINDOWS:
+            return False
+        return self._ort is not None or n_windows >= ONNX_MIN_WINDOWS
+
+    def _session(self):
+        """The TCN's window graph in onnxruntime, exported on first use (from the model as
+        it is then: a decoder is not trained further)."""
+        if self._ort is None:
+            from .onnx_export import tcn_graph, window_session
+
+            self._ort = window_session(tcn_graph(self.tcn, self.window_samples))
+        return self._ort
 
     @property
     def device(self) -> torch.device:
@@ -75,6 +100,13 @@ class RunDecoder:
             raise ValueError("windows contain non-finite values")
         w = w - w.mean(axis=2, keepdims=True)
         sp, lv = [], []
+        if self._onnx(w.shape[0]):
+            session = self._session()
+            for i in range(0, w.shape[0], batch_size):
+                s, v = session.run(None, {"x": np.ascontiguousarray(w[i : i + batch_size])})
+                sp.append(np.asarray(s, dtype=np.float64).reshape(-1))
+                lv.append(np.asarray(v, dtype=np.float64).reshape(-1))
+            return np.concatenate(sp), np.concatenate(lv)
         with torch.no_grad():
             for i in range(0, w.shape[0], batch_size):
                 x = torch.from_numpy(w[i : i + batch_size]).to(self.device)

@@ -53,6 +53,10 @@ class _WindowGraph(torch.nn.Module):
 
 
 def _export(module: torch.nn.Module, args: tuple, path, inputs, outputs, dynamic) -> Path:
+    return atomic_write_bytes(path, _graph_bytes(module, args, inputs, outputs, dynamic))
+
+
+def _graph_bytes(module: torch.nn.Module, args: tuple, inputs, outputs, dynamic) -> bytes:
     buf = io.BytesIO()
     with warnings.catch_warnings():  # the legacy exporter's notices
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -68,7 +72,7 @@ def _export(module: torch.nn.Module, args: tuple, path, inputs, outputs, dynamic
             dynamic_axes=dynamic,
             do_constant_folding=True,
         )
-    return atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def export_streaming(decoder: StreamingDecoder, path: str | Path) -> Path:
@@ -81,12 +85,35 @@ def export_streaming(decoder: StreamingDecoder, path: str | Path) -> Path:
     return _export(StreamStep(dec), (x, state), path, names_in, names_out, dyn)
 
 
+def tcn_graph(tcn: TCN, window_samples: int) -> bytes:
+    """The window graph x (B, 2, T) -> (speed, logvar) of a TCN, serialised (a copy of the
+    model is exported: ``tcn`` keeps its device and mode)."""
+    import copy
+
+    x = torch.zeros(1, 2, int(window_samples))
+    names_in, names_out = ("x",), ("speed", "logvar")
+    dyn = {n: {0: "batch"} for n in names_in + names_out}
+    model = copy.deepcopy(tcn).eval().cpu()
+    return _graph_bytes(_WindowGraph(model), (x,), names_in, names_out, dyn)
+
+
 def export_tcn(tcn: TCN, path: str | Path, window_samples: int) -> Path:
     """Write the window graph x (B, 2, T) -> (speed, logvar) to ``path``."""
     x = torch.zeros(1, 2, int(window_samples))
     names_in, names_out = ("x",), ("speed", "logvar")
     dyn = {n: {0: "batch"} for n in names_in + names_out}
     return _export(_WindowGraph(tcn.eval().cpu()), (x,), path, names_in, names_out, dyn)
+
+
+def window_session(graph: bytes, threads: int | None = None):
+    """An onnxruntime CPU session of a serialised window graph, with ``threads`` intra-op
+    threads (None: torch's thread count)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = int(threads or torch.get_num_threads())
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
 
 
 def export_decoder(decoder, path: str | Path, window_samples: int) -> Path:

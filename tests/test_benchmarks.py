@@ -101,6 +101,15 @@ def test_decoder_cost(seed_dir, capsys):
     assert r32 > 0 and r8 > 0  # held-out RMSE of the float32 and the int8 graph
 
 
+def test_decoder_throughput(capsys):
+    bench("decoder_throughput").main(["--windows", "4", "--batch", "2"])
+    out = capsys.readouterr().out
+    assert figure(out, r"^torch: {x} ms per window") > 0
+    assert figure(out, r"^onnxruntime: {x} ms per window") > 0
+    assert figure(out, r"torch / onnxruntime: {x}x") > 0
+    assert figure(out, r"largest output difference {x}") < 1e-5
+
+
 def test_decoder_errors(seed_dir, capsys):
     assert bench("decoder_errors").main([str(seed_dir / "learned_gabor")]) == 0
     out = capsys.readouterr().out
@@ -196,6 +205,14 @@ def test_study_cost(capsys):
     for key in ("learned_gabor", "fixed_gabor", "freeform"):
         assert re.search(rf"^{key} +: step \(batch 8\) {_NUMBER} s wall", out, re.M), out
     assert figure(out, r"projected Table I \+ Table II, 1 seeds: {x} h CPU") >= 0
+
+
+def test_terrain_cast(capsys):
+    bench("terrain_cast").main(["--seconds", "0.02"])
+    out = capsys.readouterr().out
+    assert figure(out, r"rays / planar: {x}x") > 0
+    assert figure(out, r"rays_exact / rays: {x}x") > 0
+    assert figure(out, r"differential {x}") < 3e-3
 
 
 def test_terrain_fidelity(capsys):
