@@ -74,10 +74,10 @@ class ResolvedRun:
         decoder: the speed decoder.
         mask: the optics Mask the signals are simulated with (built from ``masks``).
         geometry: the sensor geometry.
-        name: the run folder, or ``analytical``.
+        name: the run folder or shipped model, or ``analytic``.
         masks: the mask parameters of ``mask``.
         decoder_sha256: content hash of the decoder (the checkpoint file's sha256 for a
-            trained run; of the decoder's settings for ``analytical``).
+            trained run; of the decoder's settings for ``analytic``).
         masks_sha256: :func:`codesign.run.mask_params_sha256` of ``masks``.
         test_textures: the run's held-out textures (from its config); None: the built-in
             set's test split.
@@ -96,9 +96,17 @@ class ResolvedRun:
     test_textures: tuple | None = None
 
 
+ANALYTIC_RUN = "analytic"
+"""The ``--run`` value of the analytical phase decoder (the variant name of ``mvio ablate``)."""
+OLD_RUN_SPELLINGS = {"analytical": ANALYTIC_RUN}
+"""Spellings ``--run`` accepted before, and what they mean now."""
+
+
 def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
-    """A trained run folder (:func:`codesign.run.load_run`: its TCN, masks and geometry), or
-    ``analytical``: the phase decoder with the Fixed Gabor masks and the default geometry.
+    """A trained run folder or shipped model (:func:`codesign.run.load_run`: its TCN, masks
+    and geometry), or ``analytic``: the phase decoder with the Fixed Gabor masks and the
+    default geometry (the name ``ablate`` and ``export-mask`` give it; the older spelling
+    ``analytical`` means the same, :data:`OLD_RUN_SPELLINGS`).
 
     Raises:
         EvaluationError: the folder cannot be loaded (the message names the file).
@@ -106,13 +114,13 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
     from codesign.run import RunLoadError, load_run, mask_params_sha256
     from optics.masks import FIXED_GABOR, Mask
 
-    if str(run) == "analytical":
+    if OLD_RUN_SPELLINGS.get(str(run), str(run)) == ANALYTIC_RUN:
         dec = AnalyticalDecoder()
         return ResolvedRun(
             dec,
             Mask(FIXED_GABOR, learnable=False),
             dec.geometry,
-            "analytical",
+            ANALYTIC_RUN,
             masks=FIXED_GABOR,
             decoder_sha256=hashlib.sha256(repr(dec).encode()).hexdigest(),
             masks_sha256=mask_params_sha256(FIXED_GABOR),
@@ -121,7 +129,7 @@ def resolve_run(run: str | Path, device: str = "cpu") -> ResolvedRun:
     try:
         tr = load_run(run, device=device)
     except RunLoadError as e:
-        hint = " (or pass 'analytical')" if not Path(run).is_dir() else ""
+        hint = f" (or pass {ANALYTIC_RUN!r})" if not Path(run).is_dir() else ""
         raise EvaluationError(f"{e}{hint}") from e
     return ResolvedRun(
         tr.decoder,
@@ -147,7 +155,7 @@ def _run_test_textures(cfg) -> tuple:
 def masks_line(run: ResolvedRun) -> str:
     """One line naming the simulated sensor: decoder and masks (for tables and reports)."""
     m = run.masks
-    dec = run.decoder_label if run.name == "analytical" else f"{run.decoder_label} of `{run.name}`"
+    dec = run.decoder_label if run.name == ANALYTIC_RUN else f"{run.decoder_label} of `{run.name}`"
     return (
         f"Sensor: {dec}; masks simulated: {m.kind}, xi0 = {m.xi0:.4f} cycles per mask width, "
         f"sigma = {m.sigma:.4f}, alpha = {m.alpha:.4f} (decoder sha256 "

@@ -47,7 +47,7 @@ def register(subparsers) -> None:
         required=True,
         metavar="RUN",
         help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
-        "'analytical' (trajectories only: no test split)",
+        "'analytic' (trajectories only: no test split)",
     )
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (everything is written here)"

@@ -44,7 +44,7 @@ def register(subparsers) -> None:
         required=True,
         metavar="RUN",
         help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
-        "'analytical' for the phase decoder with the Fixed Gabor mask",
+        "'analytic' for the phase decoder with the Fixed Gabor mask",
     )
     p.add_argument(
         "--out", required=True, metavar="DIR", help="output folder (everything is written here)"

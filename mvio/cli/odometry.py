@@ -27,7 +27,7 @@ def register(subparsers) -> None:
         required=True,
         metavar="RUN",
         help=f"trained run folder, a shipped model ({names_text()}; docs/models.md), or "
-        "'analytical' for the phase decoder (Fixed Gabor mask)",
+        "'analytic' for the phase decoder (Fixed Gabor mask)",
     )
     p.add_argument(
         "--log", required=True, metavar="LOG", help="recording log: an NPZ file or a CSV folder"
@@ -69,11 +69,12 @@ def register(subparsers) -> None:
 
 
 def load_decoder(run: str, device: str):
-    """The speed decoder of ``run`` (a run folder or ``analytical``): the one call into the
-    trained-run loader."""
-    from ..evaluation import resolve_run
+    """``(decoder, name)`` of ``run`` (a run folder, a shipped model or ``analytic``): the
+    one call into the trained-run loader; ``name`` is ``run`` as given, but with an older
+    spelling of a run name replaced by today's (``analytical`` -> ``analytic``)."""
+    from ..evaluation import OLD_RUN_SPELLINGS, resolve_run
 
-    return resolve_run(run, device=device).decoder
+    return resolve_run(run, device=device).decoder, OLD_RUN_SPELLINGS.get(str(run), str(run))
 
 
 def run_odometry_command(args) -> int:
@@ -84,7 +85,7 @@ def run_odometry_command(args) -> int:
 
     # every input is checked before odometry_to_folder locks (and creates) --out
     load_log(args.log)
-    decoder = load_decoder(args.run, args.device)
+    decoder, decoder_name = load_decoder(args.run, args.device)
     s = OdometrySettings(rate_hz=args.rate_hz)
     if args.max_sigma_m_s is not None:
         s = replace(s, gate=replace(s.gate, max_sigma_m_s=args.max_sigma_m_s))
@@ -97,7 +98,7 @@ def run_odometry_command(args) -> int:
         s,
         mains_hz=args.mains_hz,
         static_s=args.static_s,
-        decoder_name=str(args.run),
+        decoder_name=decoder_name,
     )
     r = out.result
     print(

@@ -437,4 +437,4 @@ def test_reports_name_a_streaming_run_as_such(run):
     assert load_run_decoder(run).label == "streaming decoder"
     assert masks_line(resolve_run(run)).startswith(f"Sensor: streaming decoder of `{run}`")
     assert trained_design(run).decoder_name.startswith(f"streaming decoder of {run} ")
-    assert masks_line(resolve_run("analytical")).startswith("Sensor: analytical decoder;")
+    assert masks_line(resolve_run("analytic")).startswith("Sensor: analytical decoder;")

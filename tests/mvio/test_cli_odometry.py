@@ -72,7 +72,7 @@ def test_the_simulated_log_is_a_41k6_recording_with_flicker(sim_log):
 @pytest.mark.slow
 def test_mvio_odometry_follows_the_reference_and_agrees_with_evo(sim_log, tmp_path):
     out = tmp_path / "odo"
-    rc = main(["odometry", "--run", "analytical", "--log", str(sim_log), "--out", str(out)])
+    rc = main(["odometry", "--run", "analytic", "--log", str(sim_log), "--out", str(out)])
     assert rc == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["rate_hz"] == 30 and m["ref_length_m"] == pytest.approx(0.78, abs=0.01)
@@ -101,6 +101,10 @@ def test_mvio_odometry_follows_the_reference_and_agrees_with_evo(sim_log, tmp_pa
     for png in ("trajectory", "speed"):
         assert (out / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out.rglob("*.tmp*"))
+    # the older spelling of the run name is the same decoder, and the files are the same
+    old = tmp_path / "odo-old"
+    assert main(["odometry", "--run", "analytical", "--log", str(sim_log), "--out", str(old)]) == 0
+    assert (old / "metrics.json").read_text() == (out / "metrics.json").read_text()
 
 
 def test_the_bounds_catch_a_wrong_sign_scale_or_notch(sim_log):
@@ -130,14 +134,12 @@ def test_a_log_without_reference_and_a_missing_log(sim_log, tmp_path, capsys):
     # an earlier run with a reference leaves metrics.json; this one must not keep it
     (out).mkdir()
     (out / "metrics.json").write_text("{}")
-    assert (
-        main(["odometry", "--run", "analytical", "--log", str(bare_file), "--out", str(out)]) == 0
-    )
+    assert main(["odometry", "--run", "analytic", "--log", str(bare_file), "--out", str(out)]) == 0
     assert not (out / "metrics.json").exists() and not (out / "reference.tum").exists()
     est = read_tum(out / "trajectory.tum")
     assert (est.x_m[0], est.y_m[0]) == (0.0, 0.0)
     missing = tmp_path / "nope.npz"
-    rc = main(["odometry", "--run", "analytical", "--log", str(missing), "--out", str(out)])
+    rc = main(["odometry", "--run", "analytic", "--log", str(missing), "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and "recording log not found" in err and str(missing) in err
     assert "Traceback" not in err

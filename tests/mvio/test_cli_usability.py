@@ -197,9 +197,9 @@ RENAMED = [
     (["render", "--pose", "0,0,0,0.06"], ["--pitch", "0.1"], "--pitch-rad"),
     (["calibrate"], ["--quiet"], "--no-progress"),
     (["calibrate"], ["--h-nom", "0.05"], "--h-nom-m"),
-    (["evaluate", "--run", "analytical"], ["--max-sigma", "0.1"], "--max-sigma-m-s"),
-    (["evaluate", "--run", "analytical"], ["--rates", "30"], "--rates-hz"),
-    (["odometry", "--run", "analytical", "--log", "x.npz"], ["--rate", "15"], "--rate-hz"),
+    (["evaluate", "--run", "analytic"], ["--max-sigma", "0.1"], "--max-sigma-m-s"),
+    (["evaluate", "--run", "analytic"], ["--rates", "30"], "--rates-hz"),
+    (["odometry", "--run", "analytic", "--log", "x.npz"], ["--rate", "15"], "--rate-hz"),
 ]
 
 
@@ -346,17 +346,17 @@ def test_the_config_names_in_help_and_errors_come_from_configs(monkeypatch, tmp_
 def test_odometry_with_a_bad_log_leaves_no_folder_and_no_lock(tmp_path):
     out = tmp_path / "odo"
     missing = tmp_path / "nope.npz"
-    rc, _, err = run_cli(["odometry", "--run", "analytical", "--log", missing, "--out", out])
+    rc, _, err = run_cli(["odometry", "--run", "analytic", "--log", missing, "--out", out])
     assert rc == 2 and err == f"mvio odometry: error: recording log not found: {str(missing)!r}\n"
     assert not out.exists()
     garbage = tmp_path / "garbage.npz"
     garbage.write_text("not an NPZ file\n")
-    rc, _, err = run_cli(["odometry", "--run", "analytical", "--log", garbage, "--out", out])
+    rc, _, err = run_cli(["odometry", "--run", "analytic", "--log", garbage, "--out", out])
     assert rc == 2 and err.startswith(f"mvio odometry: error: {garbage}: not a readable NPZ log")
     assert not out.exists()
     # an existing folder is left as it was: no .lock appears in it
     out.mkdir()
-    rc, _, _ = run_cli(["odometry", "--run", "analytical", "--log", missing, "--out", out])
+    rc, _, _ = run_cli(["odometry", "--run", "analytic", "--log", missing, "--out", out])
     assert rc == 2 and list(out.iterdir()) == []
 
 

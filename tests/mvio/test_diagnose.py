@@ -204,7 +204,7 @@ def _settings(**kw):
 
 @pytest.mark.slow
 def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path):
-    exact = resolve_run("analytical")
+    exact = resolve_run("analytic")
     run = dataclasses.replace(exact, decoder=_Scaled(exact.decoder, 1.06, 0.0))
     r = dg.run_diagnose(run, tmp_path / "d", _settings(), command="test", progress=False)
     t = r["trajectories"]
@@ -246,7 +246,7 @@ def test_on_the_suite_the_terms_add_up_and_an_injected_scale_dominates(tmp_path)
 @pytest.mark.slow
 def test_an_exact_decoder_leaves_the_heading_and_the_hold_indoors_and_out(tmp_path):
     s = _settings(scenarios=("indoor", "outdoor"), duration_s=6.0)
-    r = dg.run_diagnose(resolve_run("analytical"), tmp_path / "d", s, command="t", progress=False)
+    r = dg.run_diagnose(resolve_run("analytic"), tmp_path / "d", s, command="t", progress=False)
     t = r["trajectories"]
     assert t["ids"] == ["indoor_00", "outdoor_00"]
     assert t["model"]["b"] == pytest.approx(1.0, abs=0.01)
@@ -312,15 +312,15 @@ def test_a_run_folder_that_does_not_exist_is_named(tmp_path):
 def test_an_out_folder_under_a_file_is_named(tmp_path):
     f = tmp_path / "a_file"
     f.write_text("x")
-    rc, _, err = run_cli(["diagnose", "--run", "analytical", "--out", f / "out"])
+    rc, _, err = run_cli(["diagnose", "--run", "analytic", "--out", f / "out"])
     assert rc == 2
     assert len(err.strip().splitlines()) == 1 and str(f) in err, err
-    rc, _, err = run_cli(["diagnose", "--run", "analytical", "--out", f])
+    rc, _, err = run_cli(["diagnose", "--run", "analytic", "--out", f])
     assert rc == 2 and str(f) in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_scenarios_are_refused_before_anything_runs(tmp_path):
     rc, _, err = run_cli(
-        ["diagnose", "--run", "analytical", "--out", tmp_path / "o", "--scenarios", "moon"]
+        ["diagnose", "--run", "analytic", "--out", tmp_path / "o", "--scenarios", "moon"]
     )
     assert rc == 2 and "moon" in err and not (tmp_path / "o").exists()

@@ -31,7 +31,7 @@ def _cfg(**kw):
 @pytest.mark.slow
 def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
     cfg = _cfg()
-    run = resolve_run("analytical")
+    run = resolve_run("analytic")
     s = run_evaluation(cfg, run, tmp_path / "ev", progress=False)
     recs = {r["id"]: r for r in s["trajectories"]}
     assert set(recs) == {"indoor_00", "outdoor_00"}
@@ -104,7 +104,7 @@ def test_pipeline_on_ideal_signals_and_resume(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_interrupted_trajectory_resumes_from_its_predictions(tmp_path, monkeypatch):
     cfg = _cfg(n_outdoor=0, flow_resolutions=())
-    run = resolve_run("analytical")
+    run = resolve_run("analytic")
     calls = {"n": 0}
     real = ev.decode_signals
 
@@ -141,7 +141,7 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
         [
             "evaluate",
             "--run",
-            "analytical",
+            "analytic",
             "--out",
             str(out),
             "--n-trajectories",
