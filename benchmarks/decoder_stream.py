@@ -29,8 +29,8 @@ import torch
 
 from codesign import data as D
 from codesign.run import load_run, load_run_decoder
+from common.io import derive_seed
 from odometry.signal_proc import extract_windows
-from optics.io import derive_seed
 from optics.simulator import apply_electronics
 
 

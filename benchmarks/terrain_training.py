@@ -38,7 +38,7 @@ from codesign.run_folder import has_checkpoint, is_finished
 from codesign.splits import make_split_data, predict_split
 from codesign.stats import mean_std, paired_delta_rmse_ci, paired_t_ci
 from codesign.train import train
-from optics.io import atomic_write_text, derive_seed
+from common.io import atomic_write_text, derive_seed
 
 GROUNDS = ("flat", "undulating")
 

@@ -70,7 +70,7 @@ from pathlib import Path
 
 import torch
 
-from optics.io import (
+from common.io import (
     atomic_write_text,
     locks_output_dir,
 )

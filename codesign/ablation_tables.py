@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import (
+from common.io import (
     atomic_write_text,
 )
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text
+from common.io import atomic_write_text
 from optics.sampling import sensor_origin_world
 
 from . import data as D

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optics.io import (
+from common.io import (
     OutputInUseError,
     atomic_write_text,
     derive_seed,
@@ -369,7 +369,7 @@ class JobError(RuntimeError):
     """A worker of ``ablate(..., jobs=N)`` failed or died; the message names its cell."""
 
 
-_OUR_PACKAGES = ("codesign", "optics")
+_OUR_PACKAGES = ("codesign", "common", "optics")
 _STOP_GRACE_S = 120.0  # a SIGTERMed job writes its checkpoint, then exits
 
 
@@ -467,7 +467,7 @@ def compute_cells_in_jobs(
     fork-safe), one intra-op thread each.
 
     Every job walks the cells in order and claims the first incomplete one nobody holds
-    with the cell folder's non-blocking ``flock`` (:func:`optics.io.lock_output_dir`, the
+    with the cell folder's non-blocking ``flock`` (:func:`common.io.lock_output_dir`, the
     lock ``train`` takes too), so no cell is computed twice and a partly trained cell
     resumes from its checkpoint; each job prepares only the data of the cells it computes.
     A job that fails stops the others (SIGTERM: a training writes its checkpoint) and

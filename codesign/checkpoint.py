@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from optics.io import atomic_write_bytes
+from common.io import atomic_write_bytes
 
 from .run_folder import TrainError
 

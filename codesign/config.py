@@ -41,8 +41,8 @@ from pathlib import Path
 
 import tomllib
 
+from common.io import dumps_toml, load_toml
 from optics.geometry import SensorGeometry
-from optics.io import dumps_toml, load_toml
 from optics.masks import INKJET_T_MAX, INKJET_T_MIN, MASK_KINDS, MaskParams
 from optics.simulator import Electronics, Illumination, OpticsSettings
 
@@ -374,7 +374,7 @@ class Config:
         return dumps_toml(d)
 
     def save(self, path: str | Path) -> Path:
-        from optics.io import atomic_write_text
+        from common.io import atomic_write_text
 
         return atomic_write_text(path, self.dumps())
 

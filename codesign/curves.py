@@ -63,7 +63,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optics.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
+from common.io import atomic_write_text, load_toml, locks_output_dir, save_figure_atomic
 
 from . import data as D
 from .ablation_tables import provenance_text

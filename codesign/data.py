@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from optics.io import derive_seed
+from common.io import derive_seed
 from optics.masks import Mask
 from optics.simulator import (
     PreparedViews,

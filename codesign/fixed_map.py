@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text, locks_output_dir
+from common.io import atomic_write_text, locks_output_dir
 from optics.masks import FIXED_GABOR, SIGMA_BOUNDS, XI0_BOUNDS
 
 from .ablation_tables import seed_summary

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optics.io import atomic_write_bytes
+from common.io import atomic_write_bytes
 
 from .stream_ref import quantize_per_channel
 from .streaming import StreamingDecoder, StreamStep

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text
+from common.io import atomic_write_text
 
 from . import paper
 from .ablation_tables import N_BOOT, ablation_markdown, compare, height_markdown, seed_summary

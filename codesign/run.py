@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.io import derive_seed
 from optics.geometry import SensorGeometry
-from optics.io import derive_seed
 from optics.masks import Mask, MaskParams
 
 from . import data as D

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text
+from common.io import atomic_write_text
 from optics.masks import MaskParams
 
 from .config import Config

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from optics.io import derive_seed
+from common.io import derive_seed
 from optics.masks import Mask
 from optics.simulator import PreparedViews
 

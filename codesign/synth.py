@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from optics.io import derive_seed
+from common.io import derive_seed
 from optics.terrain import MAX_ATTITUDE_RAD, HeightField, chassis_on_terrain
 from optics.trajectory import Trajectory
 

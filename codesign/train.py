@@ -34,7 +34,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from optics.io import derive_seed, locks_output_dir
+from common.io import derive_seed, locks_output_dir
 from optics.masks import Mask
 from optics.simulator import signals_from_prepared
 
@@ -187,7 +187,7 @@ def train(
         overwrite: replace the ``metrics.json`` of a folder that holds no checkpoint (else
             refused: it would be lost).
 
-    ``out_dir`` is locked (:func:`optics.io.lock_output_dir`) while the run trains; the wall
+    ``out_dir`` is locked (:func:`common.io.lock_output_dir`) while the run trains; the wall
     time in ``metrics.json`` adds up every invocation of an interrupted run (the checkpoint
     stores the time spent so far).
     """

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import load_toml
 from optics.geometry import SensorGeometry
-from optics.io import load_toml
 from optics.masks import MaskParams
 
 from .artwork import (

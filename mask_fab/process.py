@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import load_toml
+from common.io import load_toml
 
 PROFILE_DIR = Path(__file__).resolve().parent / "profiles"
 METHODS = ("grey", "binary")

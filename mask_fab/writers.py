@@ -11,7 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from optics.io import atomic_write_bytes, atomic_write_text
+from common.io import atomic_write_bytes, atomic_write_text
 
 from .layout import Layout
 

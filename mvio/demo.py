@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import LOCK_NAME, atomic_write_text, locks_output_dir
+from common.io import LOCK_NAME, atomic_write_text, locks_output_dir
 
 from .report_html import markdown_to_html
 
@@ -896,7 +896,7 @@ def _training_curve(out: Path) -> None:
         fontsize=8,
         frameon=False,
     )
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     save_figure_atomic(fig, out / "codesign" / "training_curve.png", dpi=100)
 

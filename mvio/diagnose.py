@@ -61,7 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text, locks_output_dir
+from common.io import atomic_write_text, locks_output_dir
 
 REGRESSORS: tuple[str, ...] = ("height", "attitude", "accel", "abs_accel", "abs_yaw_rate")
 """The model's regressors (:func:`series_regressors`), in the order of the tables."""
@@ -770,7 +770,7 @@ def plot_v_hat(panels: list[tuple[str, dict, ErrorModel]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.4), squeeze=False)
     for ax, (title, d, m) in zip(axes[0], panels):
@@ -800,7 +800,7 @@ def plot_texture_scale(models: list[tuple[str, ErrorModel]], path: Path) -> Path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     width = 0.6 / len(models)
@@ -829,7 +829,7 @@ def plot_drift_terms(mean: dict, measured_pct: float, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     order = sorted(TRAJECTORY_TERMS, key=lambda n: mean[n]["drift_alone_pct"])
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -875,7 +875,7 @@ def test_window_data(run, n_windows: int | None = None, progress: bool = True) -
 
     from codesign import data as D
     from codesign.splits import make_split_data
-    from optics.io import derive_seed
+    from common.io import derive_seed
     from optics.sampling import sensor_origin_world
 
     cfg = run.decoder.config.resolved()

@@ -38,6 +38,7 @@ import numpy as np
 
 from codesign.analytic import AnalyticalDecoder
 from codesign.synth import RATE_COLUMNS, chassis_attitude
+from common.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from odometry import baselines as bl
 from odometry.decoder import SpeedDecoder
 from odometry.fusion import GyroModel, estimate_gyro_bias, pose_at, simulate_gyro
@@ -51,7 +52,6 @@ from odometry.signal_proc import (
     estimate_times,
 )
 from optics.geometry import SensorGeometry
-from optics.io import atomic_write_text, locks_output_dir, save_npz_atomic
 from optics.trajectory import Trajectory
 
 FLOW_RESOLUTIONS: tuple[int, ...] = (256, 128, 64, 32, 16, 8, 4, 2)
@@ -872,7 +872,7 @@ def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     )
     # below the axes, off the traces
     fig.legend(loc="outside lower center", ncol=4, fontsize=8, frameon=False)
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     return save_figure_atomic(fig, path, dpi=120)
 
@@ -904,7 +904,7 @@ def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     ax.set_title(f"{rec['id']} ({rec['environment']})", fontsize=9)
     # below the axes, off the traces
     fig.legend(loc="outside lower center", ncol=3, fontsize=8, frameon=False)
-    from optics.io import save_figure_atomic
+    from common.io import save_figure_atomic
 
     return save_figure_atomic(fig, path, dpi=120)
 

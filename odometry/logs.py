@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from optics.io import atomic_write_text, dumps_toml, load_toml, save_npz_atomic
+from common.io import atomic_write_text, dumps_toml, load_toml, save_npz_atomic
 from optics.trajectory import Trajectory
 
 WHEEL_ORDER = ("fl", "fr", "rl", "rr")

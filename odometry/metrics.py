@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from optics.io import atomic_write_text
+from common.io import atomic_write_text
 from optics.trajectory import Trajectory
 
 ATE_ALIGN_DEFAULT = True

@@ -24,7 +24,7 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from optics.io import atomic_write_text, locks_output_dir, save_figure_atomic
+from common.io import atomic_write_text, locks_output_dir, save_figure_atomic
 
 from .decoder import SpeedDecoder
 from .fusion import pose_at
@@ -149,7 +149,7 @@ def odometry_to_folder(
     decoder_name: str = "decoder",
 ) -> OdometryOutputs:
     """Run the pipeline on the log at ``log_path`` and write the folder (module docstring),
-    with ``out_dir`` locked against a second process (:func:`optics.io.lock_output_dir`).
+    with ``out_dir`` locked against a second process (:func:`common.io.lock_output_dir`).
 
     The trajectory starts at the reference pose at the gyro's first timestamp when the log
     has reference poses (so the unaligned ATE is meaningful), else at (0, 0, 0).

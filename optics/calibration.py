@@ -380,7 +380,7 @@ class Calibration:
             raise CalibrationError(f"{source}: {e}") from e
 
     def save(self, path: str | Path) -> Path:
-        from .io import atomic_write_text, dumps_toml
+        from common.io import atomic_write_text, dumps_toml
 
         return atomic_write_text(path, dumps_toml(self.to_toml_dict()))
 
@@ -390,7 +390,7 @@ class Calibration:
 
 def load_calibration(path: str | Path) -> Calibration:
     """Read and validate ``calibration.toml`` (errors name the file, table, key and value)."""
-    from .io import load_toml
+    from common.io import load_toml
 
     path = Path(path)
     data = load_toml(path, "calibration file", CalibrationError)

@@ -136,7 +136,7 @@ class MaskParams:
 
     def save(self, path: str | Path) -> Path:
         """Write ``[mask]`` TOML (and ``<stem>_pixels.npy`` beside it for freeform), atomically."""
-        from .io import atomic_write_bytes, dumps_toml
+        from common.io import atomic_write_bytes, dumps_toml
 
         path = Path(path)
         pixels_file = None
@@ -185,7 +185,7 @@ class MaskParams:
 
     @classmethod
     def load(cls, path: str | Path) -> MaskParams:
-        from .io import load_toml
+        from common.io import load_toml
 
         path = Path(path)
         data = load_toml(path, "mask parameter file", MaskParamsError)

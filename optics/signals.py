@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.io import save_figure_atomic, save_npz_atomic
+
 from .geometry import DETECTOR_NAMES, SensorGeometry
-from .io import save_figure_atomic, save_npz_atomic
 from .masks import FIXED_GABOR, Mask, MaskParams
 from .simulator import PATHS, Electronics, OpticsSettings, simulate
 from .textures import TileMosaic, resolve_texture

@@ -120,7 +120,7 @@ class Trajectory:
 
     # ------------------------------------------------------------------- I/O
     def save(self, path: str | Path) -> Path:
-        from .io import atomic_write_text, save_npz_atomic
+        from common.io import atomic_write_text, save_npz_atomic
 
         path = Path(path)
         cols = {"t": self.t_s, "x": self.x_m, "y": self.y_m, "yaw": self.yaw_rad, "h": self.h_m}

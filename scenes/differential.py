@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optics.io import derive_seed
+from common.io import derive_seed
 
 from .render import EPS_OFFSET, Frame, Tracer, cdf_segment, crosstalk_sampling
 from .scene import Pose, SensorScene, led_frame

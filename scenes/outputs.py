@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import save_figure_atomic, save_npz_atomic
 from optics.geometry import DETECTOR_NAMES
-from optics.io import save_figure_atomic, save_npz_atomic
 
 DEFAULT_VOLTS_PER_W_M2 = 1.0
 """Placeholder responsivity x transimpedance: volts per W/m^2 of detector irradiance."""

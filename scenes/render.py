@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.io import derive_seed
 from optics.geometry import DETECTOR_NAMES
-from optics.io import derive_seed
 
 from .scene import Pose, SensorScene, led_frame
 

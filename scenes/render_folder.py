@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import atomic_write_text, dumps_toml, lock_output_dir
 from optics.geometry import DETECTOR_NAMES, SensorGeometry
-from optics.io import atomic_write_text, dumps_toml, lock_output_dir
 from optics.masks import FIXED_GABOR, Mask, MaskParams
 from optics.textures import TileMosaic, resolve_texture
 from optics.trajectory import Trajectory, load_trajectory

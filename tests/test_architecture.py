@@ -28,7 +28,8 @@ def test_no_package_imports_against_the_rules():
     # the graph is read from real files: every library package imports optics
     for pkg in ("scenes", "mask_fab", "odometry", "codesign", "mvio"):
         assert (pkg, "optics") in edges, pkg
-    assert not any(src == "optics" for src, _ in edges)
+    assert {dst for src, dst in edges if src == "optics"} == {"common"}
+    assert not any(src == "common" for src, _ in edges)
 
 
 def test_architecture_doc_shows_the_graph_of_the_code():

@@ -21,16 +21,25 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PACKAGES: tuple[str, ...] = ("optics", "scenes", "mask_fab", "odometry", "codesign", "mvio")
+PACKAGES: tuple[str, ...] = (
+    "common",
+    "optics",
+    "scenes",
+    "mask_fab",
+    "odometry",
+    "codesign",
+    "mvio",
+)
 """The top-level packages, from the lowest layer up."""
 
 ALLOWED: dict[str, frozenset[str]] = {
-    "optics": frozenset(),
-    "scenes": frozenset({"optics"}),
-    "mask_fab": frozenset({"optics"}),
-    "odometry": frozenset({"optics"}),
-    "codesign": frozenset({"optics", "scenes"}),
-    "mvio": frozenset({"optics", "scenes", "mask_fab", "odometry", "codesign"}),
+    "common": frozenset(),
+    "optics": frozenset({"common"}),
+    "scenes": frozenset({"common", "optics"}),
+    "mask_fab": frozenset({"common", "optics"}),
+    "odometry": frozenset({"common", "optics"}),
+    "codesign": frozenset({"common", "optics", "scenes"}),
+    "mvio": frozenset({"common", "optics", "scenes", "mask_fab", "odometry", "codesign"}),
 }
 """What each package may import (the rules docs/architecture.md states)."""
 

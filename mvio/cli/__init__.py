@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-OUR_PACKAGES = ("optics", "codesign", "scenes", "mask_fab", "odometry", "mvio")
+OUR_PACKAGES = ("common", "optics", "codesign", "scenes", "mask_fab", "odometry", "mvio")
 _ROOT = Path(__file__).resolve().parents[2]
 
 

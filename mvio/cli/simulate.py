@@ -190,7 +190,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from optics.io import save_npz_atomic
+    from common.io import save_npz_atomic
     from optics.signals import SignalsJob, simulate_to_file
 
     _refuse_no_ops(args)

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import save_npz_atomic
 from optics.geometry import SensorGeometry
-from optics.io import save_npz_atomic
 from optics.masks import Mask, MaskParams
 from optics.textures import Texture
 

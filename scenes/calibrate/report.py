@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.io import atomic_write_text, dumps_toml, save_figure_atomic
 from optics.geometry import DETECTOR_NAMES
-from optics.io import atomic_write_text, dumps_toml, save_figure_atomic
 
 from .pipeline import DetectorFit, TerrainStudy, TrajectoryStudy, Validation
 from .result import CalibrationResult

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import torch
 
-from optics.io import lock_output_dir
+from common.io import lock_output_dir
 
 from ..variant import set_variant
 from .differential_validation import validate_differential

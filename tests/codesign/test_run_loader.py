@@ -20,11 +20,11 @@ from codesign.config import load_config
 from codesign.model import build_mask
 from codesign.run import RunLoadError, fab_speed_decoder, load_run, mask_params_sha256
 from codesign.tcn import TCN
+from common.io import atomic_write_text
 from mvio import evaluation as ev
 from mvio.cli import main as mvio
 from mvio.evaluation import EvalConfig, resolve_run, run_evaluation
 from odometry.signal_proc import GateSettings
-from optics.io import atomic_write_text
 from optics.masks import FIXED_GABOR, MaskParams
 
 XI0, SIGMA = 4.2, 0.8

@@ -11,7 +11,7 @@ import torch
 from codesign import data as D
 from codesign import synth as S
 from codesign.config import ConfigError, load_config, loads_config
-from optics.io import derive_seed
+from common.io import derive_seed
 from optics.masks import FIXED_GABOR, Mask
 from optics.simulator import Electronics, prepare, simulate
 from optics.terrain import HeightField, chassis_on_terrain, clearance_m, ground_shape

@@ -79,7 +79,7 @@ def test_profile_errors_name_key_and_value(tmp_path):
     with pytest.raises(ProcessError, match="shipped profiles"):
         load_process("no-such-process")
     # a user's own file round-trips
-    from optics.io import dumps_toml
+    from common.io import dumps_toml
 
     p = tmp_path / "mine.toml"
     p.write_text(dumps_toml(load_process("inkjet").to_toml_dict()))
@@ -350,7 +350,7 @@ def test_cli_export_blocks_on_hard_failure_unless_forced(tmp_path, capsys):
     MaskParams().save(params)
     prof = load_process("inkjet").to_toml_dict()
     prof["process"]["grey_strip_m"] = 20e-6
-    from optics.io import dumps_toml
+    from common.io import dumps_toml
 
     bad = tmp_path / "bad.toml"
     bad.write_text(dumps_toml(prof))

@@ -248,7 +248,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
     assert not is_input_error(library_error)
     assert not is_input_error(KeyError("x"))
     from codesign.config import ConfigError
-    from optics.io import OutputInUseError
+    from common.io import OutputInUseError
 
     assert is_input_error(ConfigError("bad")) and is_input_error(OutputInUseError("busy"))
     assert is_input_error(FileNotFoundError(2, "No such file", "x.toml"))
@@ -267,7 +267,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
 
 HOLDER = """
 import sys, time
-from optics.io import lock_output_dir
+from common.io import lock_output_dir
 with lock_output_dir(sys.argv[1]):
     print("locked", flush=True)
     sys.stdin.readline()
@@ -335,7 +335,7 @@ def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
         after = {p.name: p.read_bytes() for p in o.iterdir() if p.name != ".lock"}
         assert after == before
     # released with the holder: the folder can be locked again
-    from optics.io import lock_output_dir
+    from common.io import lock_output_dir
 
     with lock_output_dir(o):
         pass
@@ -343,7 +343,7 @@ def test_second_job_on_a_locked_folder_stops_and_touches_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_lock_is_reentrant_in_one_process_and_dies_with_its_holder(tmp_path):
-    from optics.io import OutputInUseError, lock_output_dir
+    from common.io import OutputInUseError, lock_output_dir
 
     o = tmp_path / "run"
     with lock_output_dir(o), lock_output_dir(o), lock_output_dir(o / "sub"):

@@ -183,7 +183,7 @@ def test_cli_evaluate_with_the_simulator(tmp_path):
                 assert evo == pytest.approx(v[key], rel=1e-6, abs=1e-9), (rec["id"], name, key)
     # everything under --out
     assert {p.name for p in out.iterdir()} == {
-        ".lock",  # the output-folder lock (optics.io.lock_output_dir)
+        ".lock",  # the output-folder lock (common.io.lock_output_dir)
         "cache",
         "plots",
         "tum",

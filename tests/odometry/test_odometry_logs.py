@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from common.io import save_npz_atomic
 from odometry.logs import LogError, RecordingLog, load_log, save_log
-from optics.io import save_npz_atomic
 
 
 def _log(n=500, with_opt=True):

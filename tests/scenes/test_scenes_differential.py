@@ -121,7 +121,7 @@ def test_trajectory_replays_compiled_kernels_and_matches_single_steps():
     for an occasional seed.)"""
     import drjit as dr
 
-    from optics.io import derive_seed
+    from common.io import derive_seed
     from optics.trajectory import straight_run
     from scenes.differential import measure_differential, render_differential_trajectory
     from scenes.scene import Pose
