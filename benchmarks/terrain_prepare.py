@@ -10,9 +10,10 @@ each trajectory's field (pitch, roll from the wheel contacts). Timed: ``prepare_
 * terrain: rays cast onto the height field (``optics.terrain``'s caster as shipped);
 * terrain, dense steps: the same with ``optics.terrain.TAIL_FRACTION = 0`` (every ray
   stepped until all have converged: the caster before the stragglers were split off);
-* terrain, baseline: the same with the ray caster of git revision ``--baseline``
-  (``optics/terrain.py``'s ``intersect_rays`` there, read with ``git show``; default
-  991beaa, the caster when issue 15's 10x goal was set), timed interleaved with the
+* terrain, baseline: the same with every ray cast by the caster of git revision
+  ``--baseline`` (``optics/terrain.py``'s ``intersect_rays`` there, read with ``git show``;
+  default 991beaa, the caster when issue 15's 10x goal was set; no grid interpolation and
+  no plain-Newton first pass: :func:`baseline_casting`), timed interleaved with the
   shipped one; the last line ``speed-up: N.NNx`` is baseline / shipped terrain time (the
   same code measured 1.06x on the loaded 2-core machine: that is its noise).
 
@@ -32,6 +33,7 @@ last line projects the config's whole data set (train + val + test windows).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import subprocess
 import sys
@@ -55,6 +57,19 @@ def timed(windows, mask, cfg, repeats: int) -> float:
             D.prepare_windows(windows, mask, cfg)
         best = min(best, time.perf_counter() - t0)
     return best / len(windows)
+
+
+@contextlib.contextmanager
+def baseline_casting(old_caster):
+    """Within: every ray cast by ``old_caster``, as the fast path did at the baseline
+    revision (no grid interpolation, ``GRID_STRIDE`` 1; no plain-Newton first pass, which
+    would leave the old caster only the rays Newton fails on)."""
+    saved = (T.intersect_rays, T.newton_rays, T.GRID_STRIDE)
+    T.intersect_rays, T.newton_rays, T.GRID_STRIDE = old_caster, lambda *a, **k: None, 1
+    try:
+        yield
+    finally:
+        T.intersect_rays, T.newton_rays, T.GRID_STRIDE = saved
 
 
 def baseline_caster(rev: str):
@@ -110,13 +125,9 @@ def outdoor_cost(seconds: float, old_caster) -> None:
         ev.simulator_signals(traj, sc, mask, geo, 3, ground, terrain)
         return (time.perf_counter() - t0) / sim_s
 
-    shipped = T.intersect_rays
     flat_s, terr_s = run(flat, None), run(on, field)
-    T.intersect_rays = old_caster
-    try:
+    with baseline_casting(old_caster):
         base_s = run(on, field)
-    finally:
-        T.intersect_rays = shipped
     print(
         f"outdoor simulation ({sim_s:g} s, {field.amplitude_m:g} m / {field.wavelength_m:g} m "
         f"terrain): flat {flat_s:.2f} s per s, terrain {terr_s:.2f} s per s, baseline "
@@ -147,15 +158,11 @@ def main(argv=None) -> None:
     shaped = D.build_dataset(tcfg, splits=("val",)).windows["val"]
     mask = Mask(FIXED_GABOR)
     secs = {"planar": timed(flat, mask, cfg, args.repeats)}
-    shipped = T.intersect_rays
     for _ in range(args.repeats):  # interleaved: the machine's load hits both alike
         secs["terrain"] = min(secs.get("terrain", math.inf), timed(shaped, mask, tcfg, 1))
-        T.intersect_rays = old_caster
-        try:
+        with baseline_casting(old_caster):
             base = min(secs.get("terrain, baseline", math.inf), timed(shaped, mask, tcfg, 1))
             secs["terrain, baseline"] = base
-        finally:
-            T.intersect_rays = shipped
     tail = T.TAIL_FRACTION
     T.TAIL_FRACTION = 0.0
     try:
