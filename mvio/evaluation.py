@@ -51,6 +51,7 @@ from odometry.signal_proc import (
     PreprocessSettings,
     estimate_times,
 )
+from odometry.simlog import mains_flicker
 from optics.geometry import SensorGeometry
 from optics.trajectory import Trajectory
 
@@ -517,8 +518,7 @@ def simulator_signals(
         t = traj.t_s
         gain = _slow_gain(t, scenario.lighting_change, scenario.lighting_corr_s, rng)
         if scenario.flicker > 0:
-            ph = rng.uniform(0, 2 * np.pi)
-            gain = gain * (1 + scenario.flicker * np.sin(2 * np.pi * scenario.mains_hz * t + ph))
+            gain = gain * mains_flicker(t, scenario.flicker, scenario.mains_hz, rng)
         optical = res.optical * torch.as_tensor(gain, dtype=res.optical.dtype)[None, :, None]
         out = finish(optical, res.t_s, Electronics(), gen)
     return out.detectors_v[0].double().numpy()
@@ -841,7 +841,9 @@ def table4_markdown(
 
 
 # -------------------------------------------------------------------------------- plots
-def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
+def plot_suite_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
+    """One suite trajectory from its cached arrays: the reference, ours at ``rate`` and
+    Encoders + IMU (``odometry.outputs.plot_trajectory`` draws one decoded recording)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -877,7 +879,9 @@ def plot_trajectory(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
     return save_figure_atomic(fig, path, dpi=120)
 
 
-def plot_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
+def plot_suite_speed(rec: dict, arrays: dict, path: Path, rate: int) -> Path:
+    """One suite trajectory's decoded speed with its predicted +-2 sigma against the
+    reference (``odometry.outputs.plot_speed`` draws one recording's, with the gate)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -977,8 +981,8 @@ def run_evaluation(
     for rec in records:
         with np.load(out / "cache" / f"{rec['id']}_plot.npz") as z:
             arrays = {k: z[k] for k in z.files}
-        plot_trajectory(rec, arrays, out / "plots" / f"trajectory_{rec['id']}.png", plot_rate)
-        plot_speed(rec, arrays, out / "plots" / f"speed_{rec['id']}.png", max(cfg.rates))
+        plot_suite_trajectory(rec, arrays, out / "plots" / f"trajectory_{rec['id']}.png", plot_rate)
+        plot_suite_speed(rec, arrays, out / "plots" / f"speed_{rec['id']}.png", max(cfg.rates))
     sensor = "\n" + masks_line(run) + "\n"
     t3 = table3_markdown(records, cfg.rates) + sensor
     t3u = table3_markdown(records, cfg.rates, aligned=not ATE_ALIGN_DEFAULT) + sensor

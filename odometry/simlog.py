@@ -27,6 +27,14 @@ DAQ_RATE_HZ = 41_600.0
 """The paper's DAQ rate."""
 
 
+def mains_flicker(t_s: np.ndarray, flicker: float, mains_hz: float, rng) -> np.ndarray:
+    """The light's relative intensity under mains flicker, ``1 + flicker sin(2 pi mains_hz t
+    + phase)`` with the phase drawn from ``rng`` (one uniform draw): the one flicker model of
+    the synthetic recordings (these logs and ``mvio evaluate``'s suite)."""
+    phase = rng.uniform(0, 2 * np.pi)
+    return 1 + flicker * np.sin(2 * np.pi * mains_hz * np.asarray(t_s) + phase)
+
+
 @dataclass(frozen=True)
 class SimLogSettings:
     """How a synthetic recording is made.
@@ -129,8 +137,7 @@ def simulate_log(
     keep = t <= sim.t_s[-1] + 1e-12
     t, up = t[keep], up[keep]
     if s.flicker > 0:
-        phase = rng.uniform(0, 2 * np.pi)
-        up = up * (1 + s.flicker * np.sin(2 * np.pi * s.mains_hz * t + phase))[:, None]
+        up = up * mains_flicker(t, s.flicker, s.mains_hz, rng)[:, None]
     gen = torch.Generator().manual_seed(int(seed) % 2**31)
     with torch.no_grad():
         volts = finish(torch.from_numpy(up)[None], torch.from_numpy(t)[None], s.electronics, gen)
